@@ -1,0 +1,31 @@
+# Two commands on a fresh machine: `make demo` and `make test`. Both set themselves up first.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: setup demo test lint colcon-check clean
+
+setup: $(STAMP)
+
+# Recreated only when the pinned requirements or the package description change.
+$(STAMP): requirements.txt setup.py setup.cfg package.xml
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -m pip install -q --disable-pip-version-check -r requirements.txt
+	$(PY) -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e .
+	touch $(STAMP)
+
+demo: setup
+	$(VENV)/bin/ssarm_model
+
+test: setup lint
+	$(PY) -m pytest -q
+
+lint: setup
+	$(VENV)/bin/ruff check .
+
+# What a user with a full ROS 2 install does: colcon build, executables under lib/<package>.
+colcon-check: setup
+	PATH=$(abspath $(VENV))/bin:$$PATH bash .ci/colcon_check.sh
+
+clean:
+	rm -rf $(VENV) build install log *.egg-info

@@ -1,0 +1,35 @@
+"""Setuptools description of the ssarm_force_estimator ament_python package."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = 'ssarm_force_estimator'
+
+# Console scripts: an entry is listed only once the executable behind it works.
+CONSOLE_SCRIPTS = [
+    'ssarm_model = ssarm_force_estimator.tools.model_report:main',
+]
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=find_packages(include=[
+        'ssarm_force_estimator', 'ssarm_force_estimator.*',
+        'ssarm_sim', 'ssarm_sim.*',
+        'ssarm_impedance', 'ssarm_impedance.*',
+    ]),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
+        ('share/' + PACKAGE, ['package.xml']),
+        ('share/' + PACKAGE + '/config', sorted(glob('config/*'))),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='ssarm developers',
+    maintainer_email='dev@ssarm.invalid',
+    description='External force estimation from joint torque sensors (TDE + SISE) for ROS 2.',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={'console_scripts': CONSOLE_SCRIPTS},
+)

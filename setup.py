@@ -9,6 +9,13 @@ PACKAGE = 'ssarm_force_estimator'
 # Console scripts: an entry is listed only once the executable behind it works.
 CONSOLE_SCRIPTS = [
     'ssarm_model = ssarm_force_estimator.tools.model_report:main',
+    'ssarm_sim = ssarm_sim.node:main',
+    'ssarm_estimator = ssarm_force_estimator.estimator_node:main',
+    'ssarm_impedance = ssarm_impedance.node:main',
+    'ssarm_bringup = ssarm_force_estimator.tools.bringup:main',
+    'ssarm_record = ssarm_force_estimator.tools.record:main',
+    'ssarm_replay = ssarm_force_estimator.tools.replay:main',
+    'ssarm_evaluate = ssarm_force_estimator.tools.evaluate:main',
 ]
 
 setup(

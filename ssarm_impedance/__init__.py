@@ -1,0 +1,1 @@
+"""ssarm_impedance: position-based impedance (admittance) control of the wiping task."""

@@ -26,4 +26,7 @@ for f in package.xml config/ssarm3.urdf; do
   [ -f "$ws/install/ssarm_force_estimator/share/ssarm_force_estimator/$f" ] || { echo "colcon: share/$f missing"; missing=1; }
 done
 [ -f "$ws/install/ssarm_force_estimator/share/ament_index/resource_index/packages/ssarm_force_estimator" ] || { echo "colcon: ament index marker missing"; missing=1; }
+# The installed executable runs from the install space alone (not from this checkout).
+(cd "$ws" && set +u && source install/setup.bash && cd / && "$libdir/ssarm_model" > "$ws/model.txt" && grep -q "tool0 position" "$ws/model.txt") || {
+  echo "colcon: installed ssarm_model does not run"; missing=1; }
 exit $missing

@@ -8,7 +8,7 @@ import os
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('ROS_DOMAIN_ID', str(10 + os.getpid() % 200))
 
-import pytest  # noqa: E402
+import pytest
 
 
 @pytest.fixture

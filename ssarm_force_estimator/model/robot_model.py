@@ -13,7 +13,13 @@ from pathlib import Path
 import numpy as np
 
 from ssarm_force_estimator.model.spatial import axis_angle
-from ssarm_force_estimator.model.urdf import MOVING_JOINT_TYPES, Inertial, Urdf, UrdfError, parse_urdf
+from ssarm_force_estimator.model.urdf import (
+    MOVING_JOINT_TYPES,
+    Inertial,
+    Urdf,
+    UrdfError,
+    parse_urdf,
+)
 
 STANDARD_GRAVITY = np.array([0.0, 0.0, -9.81])
 
@@ -213,7 +219,7 @@ class RobotModel:
 
     def rnea(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
              gravity: bool = True) -> np.ndarray:
-        """Return inverse dynamics tau = M(q) qdd + C(q, qd) qd + G(q) by recursive Newton-Euler."""
+        """Return tau = M(q) qdd + C(q, qd) qd + G(q) by recursive Newton-Euler."""
         qd = np.asarray(qd, dtype=float)
         qdd = np.asarray(qdd, dtype=float)
         rotations, origins = self._joint_frames(q)

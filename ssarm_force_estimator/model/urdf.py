@@ -20,7 +20,7 @@ class UrdfError(ValueError):
 
 @dataclass(frozen=True)
 class Inertial:
-    """Rigid-body inertia of a link: mass, centre of mass and inertia about it, in the link frame."""
+    """Rigid-body inertia of a link: mass, centre of mass and inertia about it (link frame)."""
 
     mass: float
     com: np.ndarray

@@ -33,7 +33,8 @@ def main(args: list[str] | None = None) -> int:
         print(f'ssarm_model: {exc}', file=sys.stderr)
         return 2
     np.set_printoptions(precision=4, suppress=True)
-    print(f'{ns.urdf.name}: {ns.base_link} -> {ns.tip_link}, joints {", ".join(model.joint_names)}')
+    joints = ', '.join(model.joint_names)
+    print(f'{ns.urdf.name}: {ns.base_link} -> {ns.tip_link}, joints {joints}')
     print(f'link masses [kg]: {model.masses}')
     for name, pose in POSES.items():
         if model.n != len(pose):

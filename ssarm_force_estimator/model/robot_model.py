@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ssarm_force_estimator.model.spatial import axis_angle
+from ssarm_force_estimator.model.spatial import skew
 from ssarm_force_estimator.model.urdf import (
     MOVING_JOINT_TYPES,
     Inertial,
@@ -87,6 +87,10 @@ class RobotModel:
         self.effort_limits = np.array([j.effort for j in moving])
         self.axes = np.array([j.axis for j in moving])
         self.prismatic = np.array([j.type == 'prismatic' for j in moving])
+        self._k = skew(self.axes)
+        self._k2 = self._k @ self._k
+        # _lower[k, j]: joint j moves body k (j <= k).
+        self._lower = np.tril(np.ones((self.n, self.n)))
         # Fixed transform from the previous moving joint's frame (the base for the first) to
         # each moving joint's frame at zero angle, composed through the fixed joints between.
         self.offsets = np.zeros((self.n, 4, 4))
@@ -139,16 +143,18 @@ class RobotModel:
         batch = q.shape[:-1]
         rotations = np.empty((*batch, self.n, 3, 3))
         origins = np.empty((*batch, self.n, 3))
-        rot = np.broadcast_to(np.eye(3), (*batch, 3, 3))
-        pos = np.zeros((*batch, 3))
+        # Rodrigues per joint, R = I + sin(q) K + (1 - cos(q)) K^2, for all joints at once.
+        sin = np.where(self.prismatic, 0.0, np.sin(q))[..., None, None]
+        vers = np.where(self.prismatic, 0.0, 1.0 - np.cos(q))[..., None, None]
+        # Each joint's fixed offset rotation followed by its own motion, all joints in one go.
+        steps = self.offsets[:, :3, :3] @ (np.eye(3) + sin * self._k + vers * self._k2)
+        rot = np.eye(3)
+        pos = np.zeros(3)
         for i in range(self.n):
-            offset = self.offsets[i]
-            pos = pos + rot @ offset[:3, 3]
-            rot = rot @ offset[:3, :3]
+            pos = pos + rot @ self.offsets[i, :3, 3]
+            rot = rot @ steps[..., i, :, :]
             if self.prismatic[i]:
                 pos = pos + (rot @ self.axes[i]) * q[..., i, None]
-            else:
-                rot = rot @ axis_angle(self.axes[i], q[..., i])
             rotations[..., i, :, :] = rot
             origins[..., i, :] = pos
         return rotations, origins
@@ -156,6 +162,9 @@ class RobotModel:
     def fk(self, q: np.ndarray) -> np.ndarray:
         """Return the tip link's pose in the base frame as homogeneous transforms (..., 4, 4)."""
         rotations, origins = self._joint_frames(q)
+        return self._tip_pose(rotations, origins)
+
+    def _tip_pose(self, rotations: np.ndarray, origins: np.ndarray) -> np.ndarray:
         rot = rotations[..., -1, :, :]
         out = np.zeros((*rot.shape[:-2], 4, 4))
         out[..., :3, :3] = rot @ self.tip_offset[:3, :3]
@@ -166,28 +175,26 @@ class RobotModel:
     def _axes_world(self, rotations: np.ndarray) -> np.ndarray:
         return np.einsum('...kij,kj->...ki', rotations, self.axes)
 
-    def _point_jacobian(self, z: np.ndarray, origins: np.ndarray, point: np.ndarray,
-                        upto: int) -> np.ndarray:
-        """Linear Jacobian (..., 3, n) of a point moving with joint `upto`'s body."""
-        lin = np.cross(z, point[..., None, :] - origins)
-        lin = np.where(self.prismatic[:, None], z, lin)
-        lin[..., upto + 1:, :] = 0.0
-        return np.swapaxes(lin, -1, -2)
+    def _tip_jacobian(self, rotations: np.ndarray, origins: np.ndarray,
+                      tip: np.ndarray) -> np.ndarray:
+        z = self._axes_world(rotations)
+        jac = np.empty((*z.shape[:-2], 6, self.n))
+        lin = np.where(self.prismatic[:, None], z, cross(z, tip[..., None, :] - origins))
+        jac[..., :3, :] = np.swapaxes(lin, -1, -2)
+        jac[..., 3:, :] = np.swapaxes(np.where(self.prismatic[:, None], 0.0, z), -1, -2)
+        return jac
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """Return the tip's geometric Jacobian (..., 6, n): rows [v; w] in the base frame."""
         rotations, origins = self._joint_frames(q)
-        z = self._axes_world(rotations)
         tip = origins[..., -1, :] + rotations[..., -1, :, :] @ self.tip_offset[:3, 3]
-        jac = np.zeros((*z.shape[:-2], 6, self.n))
-        jac[..., :3, :] = self._point_jacobian(z, origins, tip, self.n - 1)
-        ang = np.where(self.prismatic[:, None], 0.0, z)
-        jac[..., 3:, :] = np.swapaxes(ang, -1, -2)
-        return jac
+        return self._tip_jacobian(rotations, origins, tip)
 
     def fk_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Return the tip pose and Jacobian from one pass over the chain."""
-        return self.fk(q), self.jacobian(q)
+        """Return the tip pose (..., 4, 4) and Jacobian (..., 6, n) from one chain pass."""
+        rotations, origins = self._joint_frames(q)
+        pose = self._tip_pose(rotations, origins)
+        return pose, self._tip_jacobian(rotations, origins, pose[..., :3, 3])
 
     # --- dynamics ---------------------------------------------------------------------------
 
@@ -196,12 +203,13 @@ class RobotModel:
         rotations, origins = self._joint_frames(q)
         z = self._axes_world(rotations)
         coms = origins + np.einsum('...kij,kj->...ki', rotations, self.coms)
-        lin = np.zeros((*z.shape[:-2], self.n, 3, self.n))
-        ang = np.zeros_like(lin)
+        # lin[k, :, j]: velocity of body k's COM per unit speed of joint j (zero for j > k).
+        lever = coms[..., :, None, :] - origins[..., None, :, :]
+        z_all = z[..., None, :, :]
+        lin = np.where(self.prismatic[:, None], z_all, cross(z_all, lever))
+        lin = np.swapaxes(lin * self._lower[:, :, None], -1, -2)
         zr = np.where(self.prismatic[:, None], 0.0, z)
-        for k in range(self.n):
-            lin[..., k, :, :] = self._point_jacobian(z, origins, coms[..., k, :], k)
-            ang[..., k, :, : k + 1] = np.swapaxes(zr[..., : k + 1, :], -1, -2)
+        ang = np.swapaxes(zr[..., None, :, :] * self._lower[:, :, None], -1, -2)
         return lin, ang, rotations
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
@@ -219,48 +227,57 @@ class RobotModel:
 
     def rnea(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
              gravity: bool = True) -> np.ndarray:
-        """Return tau = M(q) qdd + C(q, qd) qd + G(q) by recursive Newton-Euler."""
-        qd = np.asarray(qd, dtype=float)
-        qdd = np.asarray(qdd, dtype=float)
+        """Return tau = M(q) qdd + C(q, qd) qd + G(q) by recursive Newton-Euler.
+
+        The recursions are prefix sums over the chain (base frame), so they run as a handful of
+        array operations over all joints at once rather than a Python loop per joint.
+        """
+        qd = np.asarray(qd, dtype=float)[..., None]
+        qdd = np.asarray(qdd, dtype=float)[..., None]
         rotations, origins = self._joint_frames(q)
         z = self._axes_world(rotations)
-        batch = z.shape[:-2]
-        w = np.zeros((*batch, 3))
-        dw = np.zeros((*batch, 3))
-        acc = np.broadcast_to(-self.gravity if gravity else np.zeros(3), (*batch, 3)).copy()
-        prev = np.zeros((*batch, 3))
-        forces = np.empty((*batch, self.n, 3))
-        moments = np.empty((*batch, self.n, 3))
-        coms = np.empty((*batch, self.n, 3))
-        for i in range(self.n):
-            d = origins[..., i, :] - prev
-            acc = acc + np.cross(dw, d) + np.cross(w, np.cross(w, d))
-            zi = z[..., i, :]
-            if self.prismatic[i]:
-                acc = acc + zi * qdd[..., i, None] + 2.0 * np.cross(w, zi) * qd[..., i, None]
-            else:
-                dw = dw + zi * qdd[..., i, None] + np.cross(w, zi) * qd[..., i, None]
-                w = w + zi * qd[..., i, None]
-            rot = rotations[..., i, :, :]
-            r = rot @ self.coms[i]
-            acc_com = acc + np.cross(dw, r) + np.cross(w, np.cross(w, r))
-            inertia = rot @ self.inertias[i] @ np.swapaxes(rot, -1, -2)
-            iw = (inertia @ w[..., None])[..., 0]
-            forces[..., i, :] = self.masses[i] * acc_com
-            moments[..., i, :] = (inertia @ dw[..., None])[..., 0] + np.cross(w, iw)
-            coms[..., i, :] = origins[..., i, :] + r
-            prev = origins[..., i, :]
-        tau = np.empty((*batch, self.n))
-        force = np.zeros((*batch, 3))
-        moment = np.zeros((*batch, 3))
-        for i in reversed(range(self.n)):
-            o = origins[..., i, :]
-            if i + 1 < self.n:
-                # Carry the distal moment from the next joint's origin to this one's.
-                moment = moment + np.cross(origins[..., i + 1, :] - o, force)
-            force = force + forces[..., i, :]
-            moment = moment + moments[..., i, :] + np.cross(coms[..., i, :] - o,
-                                                            forces[..., i, :])
-            tau[..., i] = np.einsum('...a,...a->...', z[..., i, :],
-                                    force if self.prismatic[i] else moment)
-        return tau
+        revolute = ~self.prismatic[:, None]
+        zr = np.where(revolute, z, 0.0)
+        zp = np.where(revolute, 0.0, z)
+        # Forward: angular velocity and acceleration of each body, acceleration of each origin.
+        w = np.cumsum(zr * qd, axis=-2)
+        w_prev = _shift(w)
+        dw = np.cumsum(zr * qdd + cross(w_prev, zr) * qd, axis=-2)
+        dw_prev = _shift(dw)
+        d = origins - _shift(origins)
+        base = -self.gravity if gravity else np.zeros(3)
+        acc = base + np.cumsum(cross(dw_prev, d) + cross(w_prev, cross(w_prev, d))
+                               + zp * qdd + 2.0 * cross(w_prev, zp) * qd, axis=-2)
+        r = np.einsum('...kij,kj->...ki', rotations, self.coms)
+        acc_com = acc + cross(dw, r) + cross(w, cross(w, r))
+        inertia = rotations @ self.inertias @ np.swapaxes(rotations, -1, -2)
+        forces = self.masses[:, None] * acc_com
+        moments = (np.einsum('...kab,...kb->...ka', inertia, dw)
+                   + cross(w, np.einsum('...kab,...kb->...ka', inertia, w)))
+        # Backward: the wrench that the distal bodies need, about each joint's origin.
+        total_force = _reverse_cumsum(forces)
+        total_moment = (_reverse_cumsum(moments + cross(origins + r, forces))
+                        - cross(origins, total_force))
+        return np.einsum('...ka,...ka->...k', z, np.where(revolute, total_moment, total_force))
+
+
+_LEVI_CIVITA = np.zeros((3, 3, 3))
+_LEVI_CIVITA[0, 1, 2] = _LEVI_CIVITA[1, 2, 0] = _LEVI_CIVITA[2, 0, 1] = 1.0
+_LEVI_CIVITA[0, 2, 1] = _LEVI_CIVITA[2, 1, 0] = _LEVI_CIVITA[1, 0, 2] = -1.0
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Return the cross products of 3-vectors (broadcast), several times faster than np.cross."""
+    return np.einsum('ijk,...j,...k->...i', _LEVI_CIVITA, a, b)
+
+
+def _shift(values: np.ndarray) -> np.ndarray:
+    """Return values moved one joint down the chain (..., n, 3), zero for the first joint."""
+    out = np.zeros_like(values)
+    out[..., 1:, :] = values[..., :-1, :]
+    return out
+
+
+def _reverse_cumsum(values: np.ndarray) -> np.ndarray:
+    """Return sums over each joint and the joints after it (..., n, 3)."""
+    return np.flip(np.cumsum(np.flip(values, axis=-2), axis=-2), axis=-2)

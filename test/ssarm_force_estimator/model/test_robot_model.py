@@ -122,8 +122,39 @@ class PyBulletOracle:
         pybullet.disconnect(self.client)
 
 
-@pytest.mark.parametrize(('path', 'base', 'tip'), CHAINS, ids=lambda v: str(v)[-20:])
-def test_dynamics_equal_pybullet(path: Path, base: str, tip: str) -> None:
+PRISMATIC_URDF = """<robot name="rpr">
+  <link name="base"/>
+  <joint name="a" type="revolute"><parent link="base"/><child link="l1"/>
+    <origin xyz="0 0 0.1" rpy="0.1 0 0"/><axis xyz="0 0 1"/>
+    <limit lower="-3" upper="3" velocity="1" effort="1"/></joint>
+  <link name="l1"><inertial><origin xyz="0.05 0 0.1" rpy="0 0.3 0"/><mass value="2"/>
+    <inertia ixx="0.02" ixy="0.001" ixz="0" iyy="0.03" iyz="0" izz="0.02"/></inertial></link>
+  <joint name="b" type="prismatic"><parent link="l1"/><child link="l2"/>
+    <origin xyz="0.1 0 0.2" rpy="0 0.4 0"/><axis xyz="1 0 0"/>
+    <limit lower="-0.5" upper="0.5" velocity="1" effort="1"/></joint>
+  <link name="l2"><inertial><origin xyz="0 0.05 0" rpy="0 0 0"/><mass value="1.5"/>
+    <inertia ixx="0.01" ixy="0" ixz="0" iyy="0.02" iyz="0" izz="0.015"/></inertial></link>
+  <joint name="c" type="revolute"><parent link="l2"/><child link="l3"/>
+    <origin xyz="0 0 0.3" rpy="0 0 0"/><axis xyz="0 1 0"/>
+    <limit lower="-3" upper="3" velocity="1" effort="1"/></joint>
+  <link name="l3"><inertial><origin xyz="0 0 0.15" rpy="0 0 0"/><mass value="1"/>
+    <inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.002"/></inertial></link>
+</robot>
+"""
+
+
+@pytest.fixture(scope='module')
+def prismatic_urdf(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp('urdf') / 'rpr.urdf'
+    path.write_text(PRISMATIC_URDF)
+    return path
+
+
+@pytest.mark.parametrize(('path', 'base', 'tip'),
+                         [*CHAINS, (None, 'base', 'l3')], ids=lambda v: str(v)[-20:])
+def test_dynamics_equal_pybullet(path: Path | None, base: str, tip: str,
+                                 prismatic_urdf: Path) -> None:
+    path = path or prismatic_urdf
     model = RobotModel.from_urdf(path, base, tip)
     oracle = PyBulletOracle(path, model)
     rng = np.random.default_rng(3)

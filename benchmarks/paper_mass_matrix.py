@@ -52,13 +52,14 @@ def main() -> None:
                 pm = np.array([paper_mass_matrix(q) for q in moved[:200]])
                 if np.abs(pm[:, i, j] - paper[:200, i, j]).max() > 1e-9:
                     pdeps.append(f'q{k + 1}')
-            print(f'M{i + 1}{j + 1}   {",".join(deps) or "const":22s} {",".join(pdeps) or "const"}')
+            mine, theirs = ','.join(deps) or 'const', ','.join(pdeps) or 'const'
+            print(f'M{i + 1}{j + 1}   {mine:22s} {theirs}')
     eig = np.linalg.eigvalsh(m)
     print(f'\nURDF eigenvalues over 20000 random poses: min {eig.min(axis=0)}, '
           f'max {eig.max(axis=0)}')
     print(f'URDF diagonal minima: {np.diagonal(m, axis1=1, axis2=2).min(axis=0)}')
-    print(f'paper eq. 31 eigenvalue lower bounds: {PAPER_EIGEN_LOWER_BOUNDS}; printed M44 = 0.4005 '
-          '< 1.25, but the smallest eigenvalue can never exceed the smallest diagonal entry.')
+    print(f'paper eq. 31 eigenvalue lower bounds: {PAPER_EIGEN_LOWER_BOUNDS}; printed '
+          'M44 = 0.4005 < 1.25, but the smallest eigenvalue never exceeds the smallest diagonal.')
 
 
 if __name__ == '__main__':

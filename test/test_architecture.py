@@ -22,7 +22,7 @@ def layer(name: str) -> str:
     parts = name.split('.')
     if 'tools' in parts:
         return 'tool'
-    if parts[-1] == 'node' or parts[-1].endswith('_node') or 'nodes' in parts:
+    if parts[-1].startswith('node') or parts[-1].endswith('_node') or 'nodes' in parts:
         return 'node'
     if name == 'ssarm_force_estimator.resources' or 'model' in parts:
         return 'model'

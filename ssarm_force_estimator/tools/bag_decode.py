@@ -1,0 +1,273 @@
+"""Fast decoding of JointState and WrenchStamped bag messages (CDR) into numpy arrays.
+
+A bag holds up to millions of these messages, and per-message deserialisation (about 10 us
+each) would dominate an offline evaluation. Messages from one publisher share one byte layout
+(same joint names, same frame), so the layout of the first message is parsed once, every
+message with that layout is decoded in one vectorised numpy pass, and only the others are
+parsed one by one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import struct
+
+import numpy as np
+
+from ssarm_force_estimator.tools.bag_io import BagError
+
+_U32 = struct.Struct('<I')
+
+
+def _align(offset: int, size: int) -> int:
+    """Align a buffer offset for a CDR primitive of `size` bytes (4-byte header excluded)."""
+    body = offset - 4
+    return 4 + (body + size - 1) // size * size
+
+
+class _Cursor:
+    """Little-endian CDR reader over one message, for the layout parse and the slow path."""
+
+    def __init__(self, raw: bytes) -> None:
+        if len(raw) < 12:
+            raise BagError(f'message of {len(raw)} bytes is too short')
+        if raw[1] != 1:
+            raise BagError('only little-endian CDR messages are supported')
+        self.raw = raw
+        self.pos = 4
+
+    def u32(self) -> int:
+        self.pos = _align(self.pos, 4)
+        if self.pos + 4 > len(self.raw):
+            raise BagError('truncated message')
+        (value,) = _U32.unpack_from(self.raw, self.pos)
+        self.pos += 4
+        return value
+
+    def string(self) -> str:
+        size = self.u32()
+        end = self.pos + size
+        if size == 0 or end > len(self.raw):
+            raise BagError('malformed string in message')
+        text = self.raw[self.pos:end - 1].decode('utf-8', errors='replace')
+        self.pos = end
+        return text
+
+    def doubles(self, count: int | None = None) -> tuple[int, int]:
+        """Skip a float64 sequence (or array of `count`); return its data offset and length."""
+        if count is None:
+            count = self.u32()
+        if count:
+            self.pos = _align(self.pos, 8)
+        start = self.pos
+        self.pos += 8 * count
+        if self.pos > len(self.raw):
+            raise BagError('truncated message')
+        return start, count
+
+
+@dataclass(frozen=True)
+class JointStateLayout:
+    """Where one JointState's fields sit in its CDR bytes."""
+
+    size: int
+    names: tuple[str, ...]
+    fixed_end: int  # bytes 12..fixed_end (frame, names, position count) identify the layout
+    position: tuple[int, int]
+    velocity: tuple[int, int]
+    effort: tuple[int, int]
+    counts: tuple[int, int]  # offsets of the velocity and effort counts
+
+
+def joint_state_layout(raw: bytes) -> JointStateLayout:
+    """Parse one JointState message's layout."""
+    cur = _Cursor(raw)
+    cur.pos = 12
+    cur.string()  # frame_id
+    names = tuple(cur.string() for _ in range(cur.u32()))
+    cur.pos = _align(cur.pos, 4)
+    fixed_end = cur.pos + 4
+    position = cur.doubles()
+    velocity_count = _align(cur.pos, 4)
+    velocity = cur.doubles()
+    effort_count = _align(cur.pos, 4)
+    effort = cur.doubles()
+    return JointStateLayout(len(raw), names, fixed_end, position, velocity, effort,
+                            (velocity_count, effort_count))
+
+
+def _block(raws: list[bytes], rows: np.ndarray, size: int) -> np.ndarray:
+    """Stack the messages `rows` (all `size` bytes long) into a (len(rows), size) array."""
+    joined = b''.join(raws) if rows.size == len(raws) else b''.join([raws[i] for i in rows])
+    return np.frombuffer(joined, dtype=np.uint8).reshape(rows.size, size)
+
+
+def _same_prefix(raws: list[bytes], size: int, end: int) -> np.ndarray:
+    """Mark the messages of `size` bytes whose bytes 12..end equal the first message's."""
+    lengths = np.fromiter(map(len, raws), dtype=np.int64, count=len(raws))
+    same = lengths == size
+    rows = np.flatnonzero(same)
+    if rows.size:
+        block = _block(raws, rows, size)
+        same[rows] = (block[:, 12:end] == block[0, 12:end]).all(axis=1)
+    return same
+
+
+@dataclass
+class JointStates:
+    """JointState samples as arrays: header stamps (N,) in ns, names, (N, n) fields or (N, 0)."""
+
+    stamps: np.ndarray
+    names: tuple[str, ...]
+    position: np.ndarray
+    velocity: np.ndarray
+    effort: np.ndarray
+
+
+def _stamps(block: np.ndarray) -> np.ndarray:
+    sec = block[:, 4:8].copy().view('<i4')[:, 0].astype(np.int64)
+    nsec = block[:, 8:12].copy().view('<u4')[:, 0].astype(np.int64)
+    return sec * 1_000_000_000 + nsec
+
+
+def _stamp(raw: bytes) -> int:
+    sec, nsec = struct.unpack_from('<iI', raw, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+def _doubles(block: np.ndarray, span: tuple[int, int]) -> np.ndarray:
+    start, count = span
+    return np.ascontiguousarray(block[:, start:start + 8 * count]).view('<f8')
+
+
+def decode_joint_states(raws: list[bytes], joint_names: tuple[str, ...]) -> JointStates:
+    """Decode JointState messages into arrays ordered as `joint_names` (BagError if missing).
+
+    Messages may carry more joints than `joint_names` (e.g. a gripper) and in any order.
+    """
+    if not raws:
+        raise BagError('no JointState messages')
+    first = joint_state_layout(raws[0])
+    fast = _same_prefix(raws, first.size, first.fixed_end)
+    count = len(raws)
+    n = len(joint_names)
+    stamps = np.empty(count, dtype=np.int64)
+    fields = {name: np.full((count, n), np.nan) for name in ('position', 'velocity', 'effort')}
+    present = {'position': True, 'velocity': True, 'effort': True}
+
+    def columns(names: tuple[str, ...]) -> list[int]:
+        index = {name: i for i, name in enumerate(names)}
+        missing = [name for name in joint_names if name not in index]
+        if missing:
+            raise BagError(f'the JointState messages lack joint(s) {", ".join(missing)} of the '
+                           f'URDF chain (message joints: {", ".join(names) or "none"})')
+        return [index[name] for name in joint_names]
+
+    rows = np.flatnonzero(fast)
+    if rows.size:
+        block = _block(raws, rows, first.size)
+        # Same prefix and size: the sequence lengths must match too for one layout.
+        counts = block[:, list(first.counts[0] + np.arange(4)) + list(first.counts[1]
+                                                                       + np.arange(4))]
+        same = (counts == counts[0]).all(axis=1)
+        fast[rows[~same]] = False
+        rows, block = rows[same], block[same]
+        stamps[rows] = _stamps(block)
+        cols = columns(first.names)
+        for name, span in (('position', first.position), ('velocity', first.velocity),
+                           ('effort', first.effort)):
+            if span[1] == 0:
+                present[name] = False
+                continue
+            if span[1] != len(first.names):
+                raise BagError(f'JointState {name} has {span[1]} values for '
+                               f'{len(first.names)} joint names')
+            fields[name][rows] = _doubles(block, span)[:, cols]
+    for i in np.flatnonzero(~fast):
+        layout = joint_state_layout(raws[i])
+        raw = raws[i]
+        stamps[i] = _stamp(raw)
+        cols = columns(layout.names)
+        for name in ('position', 'velocity', 'effort'):
+            start, size = getattr(layout, name)
+            if size == 0:
+                present[name] = False
+                continue
+            if size != len(layout.names):
+                raise BagError(f'JointState {name} has {size} values for '
+                               f'{len(layout.names)} joint names')
+            values = np.frombuffer(raw, dtype='<f8', count=size, offset=start)
+            fields[name][i] = values[cols]
+    empty = np.empty((count, 0))
+    return JointStates(
+        stamps=stamps, names=tuple(joint_names),
+        position=fields['position'] if present['position'] else empty,
+        velocity=fields['velocity'] if present['velocity'] else empty,
+        effort=fields['effort'] if present['effort'] else empty)
+
+
+@dataclass
+class Wrenches:
+    """WrenchStamped samples: header stamps (N,) ns, wrenches (N, 6) [force; torque], frames."""
+
+    stamps: np.ndarray
+    wrench: np.ndarray
+    frames: set[str]
+
+
+def _wrench_layout(raw: bytes) -> tuple[str, int]:
+    cur = _Cursor(raw)
+    cur.pos = 12
+    frame = cur.string()
+    start, _ = cur.doubles(6)
+    if cur.pos > len(raw):
+        raise BagError('truncated WrenchStamped message')
+    return frame, start
+
+
+def decode_wrenches(raws: list[bytes]) -> Wrenches:
+    """Decode WrenchStamped messages into arrays."""
+    if not raws:
+        raise BagError('no WrenchStamped messages')
+    frame, start = _wrench_layout(raws[0])
+    size = len(raws[0])
+    fast = _same_prefix(raws, size, start)
+    count = len(raws)
+    stamps = np.empty(count, dtype=np.int64)
+    wrench = np.empty((count, 6))
+    frames = {frame}
+    rows = np.flatnonzero(fast)
+    block = _block(raws, rows, size)
+    stamps[rows] = _stamps(block)
+    wrench[rows] = _doubles(block, (start, 6))
+    for i in np.flatnonzero(~fast):
+        raw = raws[i]
+        frame_i, start_i = _wrench_layout(raw)
+        frames.add(frame_i)
+        stamps[i] = _stamp(raw)
+        wrench[i] = np.frombuffer(raw, dtype='<f8', count=6, offset=start_i)
+    return Wrenches(stamps, wrench, frames)
+
+
+def encode_wrenches(stamps_ns: np.ndarray, wrench: np.ndarray, frame_id: str) -> list[bytes]:
+    """Serialise WrenchStamped messages (CDR, little-endian) in one vectorised pass."""
+    from ssarm_force_estimator.tools.bag_io import typestore
+
+    store = typestore()
+    types = store.types
+    header = types['std_msgs/msg/Header'](
+        stamp=types['builtin_interfaces/msg/Time'](sec=0, nanosec=0), frame_id=frame_id)
+    vector = types['geometry_msgs/msg/Vector3']
+    msg = types['geometry_msgs/msg/WrenchStamped'](
+        header=header, wrench=types['geometry_msgs/msg/Wrench'](
+            force=vector(x=0.0, y=0.0, z=0.0), torque=vector(x=0.0, y=0.0, z=0.0)))
+    template = bytes(store.serialize_cdr(msg, 'geometry_msgs/msg/WrenchStamped'))
+    _, start = _wrench_layout(template)
+    count = len(stamps_ns)
+    block = np.tile(np.frombuffer(template, dtype=np.uint8), (count, 1))
+    sec, nsec = np.divmod(np.asarray(stamps_ns, dtype=np.int64), 1_000_000_000)
+    block[:, 4:8] = sec.astype('<i4').view(np.uint8).reshape(count, 4)
+    block[:, 8:12] = nsec.astype('<u4').view(np.uint8).reshape(count, 4)
+    block[:, start:start + 48] = np.ascontiguousarray(wrench, dtype='<f8').view(
+        np.uint8).reshape(count, 48)
+    return [row.tobytes() for row in block]

@@ -1,0 +1,234 @@
+"""ssarm_record: record ROS 2 topics into a standard rosbag2 (mcap or sqlite3) with rosbags."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+import signal
+import sys
+import time
+from typing import Any
+
+from rclpy.node import Node
+
+from ssarm_force_estimator.tools.bag_io import (
+    DEFAULT_STORAGE,
+    STORAGES,
+    BagError,
+    message_class,
+    one_line,
+    prepare_output,
+    qos_from_rclpy,
+    split_ros_args,
+    subscription_qos,
+    typestore,
+)
+
+DEFAULT_TOPICS = ('/joint_states', '/ft_sensor/wrench', '/estimated_wrench', '/joint_commands')
+
+
+class Recorder(Node):
+    """Raw-subscribe to topics as their publishers appear and write every message to a bag.
+
+    The graph is polled every `poll_interval` seconds, so topics that appear after the start are
+    picked up. Each topic is subscribed with a QoS compatible with all its publishers' offers,
+    and those offers go into the bag's metadata (offered_qos_profiles), as `ros2 bag` does.
+    """
+
+    def __init__(self, writer: Any, topics: list[str] | None, *, poll_interval: float = 0.5,
+                 use_sim_time: bool = False, log: Any = None, context: Any = None) -> None:
+        from rclpy.parameter import Parameter
+
+        super().__init__('ssarm_record', context=context, parameter_overrides=(
+            [Parameter('use_sim_time', value=True)] if use_sim_time else []))
+        self.writer = writer
+        self.topics = topics  # None: every topic
+        self.use_sim_time_stamps = use_sim_time
+        self.counts: dict[str, int] = {}
+        self._recorded: dict[str, Any] = {}
+        self._skipped: set[str] = set()
+        self._warned: set[str] = set()
+        self._log = log or (lambda text: print(f'ssarm_record: {text}', file=sys.stderr,
+                                               flush=True))
+        self.poll_graph()
+        self.create_timer(poll_interval, self.poll_graph)
+
+    def poll_graph(self) -> None:
+        """Subscribe to every wanted topic that has a publisher and no subscription yet."""
+        wanted = None if self.topics is None else set(self.topics)
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._skipped:
+                continue
+            if topic in self._recorded:
+                self._check_late_publishers(topic)
+                continue
+            if wanted is not None and topic not in wanted:
+                continue
+            if topic == self.resolve_topic_name('/rosout') and wanted is None:
+                continue
+            offers = self.get_publishers_info_by_topic(topic)
+            if not offers:
+                continue
+            self._subscribe(topic, types, offers)
+
+    def _check_late_publishers(self, topic: str) -> None:
+        """Warn once if a best-effort publisher joined a topic recorded as reliable."""
+        from rclpy.qos import ReliabilityPolicy
+
+        subscription = self._recorded[topic]
+        if (topic in self._warned
+                or subscription.qos_profile.reliability != ReliabilityPolicy.RELIABLE):
+            return
+        offers = self.get_publishers_info_by_topic(topic)
+        if any(o.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for o in offers):
+            self._warned.add(topic)
+            self._log(f'a best-effort publisher joined {topic}, which is recorded as reliable: '
+                      f'its messages are not received (start the recorder after it, or make '
+                      f'it reliable)')
+
+    def _subscribe(self, topic: str, types: list[str], offers: list[Any]) -> None:
+        msgtype = types[0]
+        if len(types) > 1:
+            self._log(f'{topic} has several types {types}; recording {msgtype}')
+        try:
+            cls = message_class(msgtype)
+            # Register the type first: unknown types fail here, before anything is written.
+            connection = self.writer.add_connection(
+                topic, msgtype, typestore=typestore(),
+                offered_qos_profiles=[qos_from_rclpy(o.qos_profile) for o in offers
+                                      if o.topic_type == msgtype])
+        except Exception as exc:  # unknown types raise rosbags' own errors
+            self._skipped.add(topic)
+            self._log(f'not recording {topic} [{msgtype}]: {one_line(exc)}')
+            return
+        write = self.writer.write
+        counts = self.counts
+        counts[topic] = 0
+        clock = self.get_clock()
+
+        if self.use_sim_time_stamps:
+            def callback(data: bytes) -> None:
+                write(connection, clock.now().nanoseconds, data)
+                counts[topic] += 1
+        else:
+            def callback(data: bytes, info: dict) -> None:  # type: ignore[misc]
+                write(connection, info['received_timestamp'] or time.time_ns(), data)
+                counts[topic] += 1
+
+        qos = subscription_qos([o.qos_profile for o in offers])
+        self._recorded[topic] = self.create_subscription(cls, topic, callback, qos, raw=True)
+        self._log(f'subscribed to {topic} [{msgtype}] ({qos.reliability.name.lower()}, '
+                  f'{qos.durability.name.lower()})')
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the argument parser of ssarm_record (ros2 bag record's option names)."""
+    parser = argparse.ArgumentParser(
+        prog='ssarm_record', description=__doc__,
+        epilog='Stop with Ctrl-C or SIGTERM: the bag is closed with valid metadata. '
+               'Arguments after --ros-args go to ROS (e.g. -p use_sim_time:=true).')
+    parser.add_argument('topics', nargs='*', metavar='TOPIC',
+                        help=f'topics to record (default: {" ".join(DEFAULT_TOPICS)})')
+    parser.add_argument('-o', '--output', type=Path, required=True, help='bag folder to create')
+    parser.add_argument('-a', '--all', action='store_true', help='record every topic')
+    parser.add_argument('-s', '--storage', choices=sorted(STORAGES), default=DEFAULT_STORAGE)
+    parser.add_argument('--compression-mode', choices=('none', 'file', 'message'),
+                        default='none', help='zstd-compress each message or the whole file')
+    parser.add_argument('--compression-format', choices=('zstd',), default='zstd')
+    parser.add_argument('--storage-preset-profile', choices=('none', 'zstd'), default='none',
+                        help='mcap only: zstd-compressed chunks (readable by any mcap reader)')
+    parser.add_argument('-f', '--force', action='store_true',
+                        help='overwrite an existing bag at --output')
+    parser.add_argument('--poll-interval', type=float, default=0.5,
+                        help='seconds between graph polls for new topics (default 0.5)')
+    parser.add_argument('--use-sim-time', action='store_true',
+                        help='stamp messages with /clock time instead of the receive time')
+    return parser
+
+
+def open_writer(ns: argparse.Namespace) -> Any:
+    """Create and open the rosbags Writer described by the parsed options."""
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, Writer
+
+    prepare_output(ns.output, ns.force)
+    writer = Writer(ns.output, version=9, storage_plugin=STORAGES[ns.storage])
+    if ns.storage_preset_profile == 'zstd':
+        if ns.storage != 'mcap':
+            raise BagError('--storage-preset-profile zstd needs --storage mcap')
+        if ns.compression_mode != 'none':
+            raise BagError('use either --storage-preset-profile or --compression-mode')
+        writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+    elif ns.compression_mode != 'none':
+        writer.set_compression(CompressionMode[ns.compression_mode.upper()],
+                               CompressionFormat.ZSTD)
+    writer.open()
+    return writer
+
+
+def main(args: list[str] | None = None) -> int:
+    """Record until SIGINT/SIGTERM, then close the bag and print the message counts."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    argv = sys.argv[1:] if args is None else list(args)
+    own, ros_args = split_ros_args(argv)
+    ns = build_parser().parse_args(own)
+    topics = None if ns.all else (ns.topics or list(DEFAULT_TOPICS))
+    if ns.poll_interval <= 0.0:
+        print('ssarm_record: --poll-interval must be positive', file=sys.stderr)
+        return 2
+    try:
+        writer = open_writer(ns)
+    except BagError as exc:
+        print(f'ssarm_record: {exc}', file=sys.stderr)
+        return 1
+    except Exception as exc:
+        print(f'ssarm_record: cannot create {ns.output}: {one_line(exc)}', file=sys.stderr)
+        return 1
+
+    stop = False
+
+    def request_stop(signum: int, frame: Any) -> None:
+        nonlocal stop
+        stop = True
+
+    previous = {s: signal.signal(s, request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    context = rclpy.context.Context()
+    recorder = None
+    try:
+        rclpy.init(args=['ssarm_record', *ros_args], context=context,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        recorder = Recorder(writer, topics, poll_interval=ns.poll_interval,
+                            use_sim_time=ns.use_sim_time, context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(recorder)
+        print(f'ssarm_record: recording to {ns.output} ({ns.storage}); '
+              f'topics: {"all" if topics is None else " ".join(topics)}',
+              file=sys.stderr, flush=True)
+        while not stop and context.ok():
+            executor.spin_once(timeout_sec=0.1)
+        # Take what is already queued before closing: nothing received is dropped.
+        for _ in range(1000):
+            if not context.ok():
+                break
+            before = sum(recorder.counts.values())
+            executor.spin_once(timeout_sec=0.01)
+            if sum(recorder.counts.values()) == before:
+                break
+    finally:
+        writer.close()
+        counts = dict(recorder.counts) if recorder is not None else {}
+        if recorder is not None:
+            recorder.destroy_node()
+        rclpy.try_shutdown(context=context)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    total = sum(counts.values())
+    detail = ', '.join(f'{t}: {c}' for t, c in counts.items()) or 'no topic seen'
+    print(f'ssarm_record: wrote {total} messages to {ns.output} ({detail})', file=sys.stderr)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,130 @@
+"""Accuracy of every estimator method on the simulator, cases A-D, beside the paper's Table 2.
+
+Usage: .venv/bin/python benchmarks/estimator_accuracy.py [--duration 20] [--cases abcd]
+
+For each disturbance case the simulator core (ssarm_sim.simulator) runs the `paper` scenario
+(smooth joint sines, Fig. 4-like force up to ~10 N, 10 % inertial mismatch of the true robot)
+and, for the calibrated rows, a `free` run first (same trajectory, no force, other seed) during
+which the estimator's `calibrating` flag is on. Error: RMSE of the force vector |F_hat - F| [N]
+after a 0.3 s settling window, and 100 RMSE / max|F|. Also printed: the delay of the estimate
+(cross-correlation lag against the true force) and the filter's analytic group delay.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+import warnings
+
+import numpy as np
+
+from ssarm_force_estimator.estimation import EstimatorConfig, make_estimator
+from ssarm_force_estimator.model import RobotModel
+from ssarm_force_estimator.resources import config_dir, default_urdf_path
+
+PAPER_TABLE_2 = {'a': (1.72, 0.1541), 'b': (2.48, 0.2538), 'c': (2.63, 0.2913),
+                 'd': (3.27, 0.3712)}
+CASE_NAMES = {'a': 'A noise', 'b': 'B +friction', 'c': 'C +backlash', 'd': 'D all'}
+SETTLE = 0.3
+PAPER = {'method': 'paper', 'm_bar': [5.11, 4.06, 3.17, 1.25], 'r_w': [0.15], 'r_v': [0.15]}
+
+# (label, overrides of config/estimator.yaml, calibrate on a free run first)
+ROWS = [
+    ('paper: TDE + Algorithm 1 as printed (pinv)', PAPER, False),
+    ('TDE + SISE, model-free (compensation none)', {'method': 'sise', 'compensation': 'none',
+                                                    'calibration': 'off'}, False),
+    ('TDE + SISE + nominal gravity', {'method': 'sise', 'compensation': 'gravity',
+                                      'calibration': 'off'}, False),
+    ('momentum observer, nominal URDF (baseline)', {'method': 'momentum_observer',
+                                                    'calibration': 'off'}, False),
+    ('TDE + SISE, full nominal model', {'method': 'sise', 'calibration': 'off'}, False),
+    ('kalman, full nominal model', {'method': 'kalman', 'calibration': 'off'}, False),
+    ('momentum observer + free-motion calibration', {'method': 'momentum_observer'}, True),
+    ('TDE + SISE + free-motion calibration', {'method': 'sise'}, True),
+    ('kalman + free-motion calibration', {'method': 'kalman'}, True),
+]
+
+
+def simulate(case: str, scenario: str, duration: float, seed: int) -> dict[str, np.ndarray]:
+    """Run the simulator core and return the recorded arrays."""
+    from ssarm_sim.simulator import SimConfig, Simulator
+
+    root = config_dir()
+    cfg = SimConfig.from_yaml(str(root / 'sim.yaml'), str(root / f'case_{case}.yaml'),
+                              overrides={'scenario': scenario, 'seed': seed})
+    sim = Simulator(cfg)
+    try:
+        steps = [sim.step() for _ in range(round(duration / cfg.dt))]
+    finally:
+        sim.close()
+    return {'t': np.array([s.t for s in steps]), 'q': np.array([s.q for s in steps]),
+            'qd': np.array([s.qd for s in steps]), 'effort': np.array([s.effort for s in steps]),
+            'wrench': np.array([s.wrench for s in steps])}
+
+
+def score(estimate: np.ndarray, data: dict[str, np.ndarray]) -> tuple[float, float, float]:
+    """Return (RMSE N, percent of peak, delay s) after the settling window."""
+    keep = data['t'] >= SETTLE
+    truth = data['wrench'][keep, :3]
+    error = estimate[keep, :3] - truth
+    rmse = float(np.sqrt((error**2).sum(1).mean()))
+    peak = float(np.linalg.norm(truth, axis=1).max())
+    lags = np.arange(0, 60)
+    costs = [np.mean((estimate[keep, :3][lag:] - truth[:len(truth) - lag]) ** 2) for lag in lags]
+    dt = float(np.median(np.diff(data['t'])))
+    return rmse, 100.0 * rmse / peak, float(lags[int(np.argmin(costs))] * dt)
+
+
+def group_delay(config: EstimatorConfig, frequency: float = 1.0) -> float:
+    """Analytic delay of the residual low-pass at `frequency` (order sections at cutoff)."""
+    w, wc = 2 * math.pi * frequency, 2 * math.pi * config.cutoff
+    return config.filter_order * math.atan(w / wc) / w
+
+
+def main() -> None:
+    """Run the benchmark and print the tables."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--duration', type=float, default=20.0, help='s of each sim run')
+    parser.add_argument('--cases', default='abcd')
+    parser.add_argument('--seed', type=int, default=1)
+    args = parser.parse_args()
+    warnings.simplefilter('ignore', UserWarning)
+    model = RobotModel.from_urdf(default_urdf_path(), 'base_link', 'tool0')
+    base = EstimatorConfig.from_yaml(config_dir() / 'estimator.yaml')
+    print(f'estimator defaults: config/estimator.yaml (method {base.method}, cutoff '
+          f'{base.cutoff} Hz x {base.filter_order}, analytic delay at 1 Hz '
+          f'{group_delay(base) * 1e3:.1f} ms)')
+    t0 = time.perf_counter()
+    runs = {c: (simulate(c, 'paper', args.duration, args.seed),
+                simulate(c, 'free', args.duration, args.seed + 100)) for c in args.cases}
+    print(f'simulated {len(args.cases)} cases x 2 runs of {args.duration:g} s in '
+          f'{time.perf_counter() - t0:.1f} s\n')
+    header = ' | '.join(f'{CASE_NAMES[c]:>17s}' for c in args.cases)
+    print(f'{"method":46s} | {header} | delay  | us/sample')
+    print('-' * (46 + 20 * len(args.cases) + 22))
+    paper_row = ' | '.join(f'{PAPER_TABLE_2[c][1]:6.3f} N {PAPER_TABLE_2[c][0]:5.2f} %'
+                           for c in args.cases)
+    print(f'{"paper, Table 2 (their simulation)":46s} | {paper_row} |')
+    for label, overrides, calibrate in ROWS:
+        config = base.replace(**overrides)
+        cells, delays, costs = [], [], []
+        for case in args.cases:
+            paper, free = runs[case]
+            est = make_estimator(model, config)
+            if calibrate:
+                est.set_calibrating(True)
+                est.update_batch(free['t'], free['q'], free['qd'], free['effort'])
+                est.set_calibrating(False)
+            start = time.perf_counter()
+            w = est.update_batch(paper['t'], paper['q'], paper['qd'], paper['effort'])
+            costs.append((time.perf_counter() - start) / len(paper['t']) * 1e6)
+            rmse, percent, delay = score(w, paper)
+            cells.append(f'{rmse:6.3f} N {percent:5.2f} %')
+            delays.append(delay)
+        print(f'{label:46s} | {" | ".join(cells)} | {np.median(delays) * 1e3:4.0f} ms '
+              f'| {np.median(costs):6.1f}')
+
+
+if __name__ == '__main__':
+    main()

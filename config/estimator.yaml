@@ -1,0 +1,47 @@
+# Parameters of the ssarm_estimator node (ROS 2 params file):
+#   ssarm_estimator --ros-args --params-file config/estimator.yaml
+# The same flat keys feed ssarm_force_estimator.estimation.EstimatorConfig.from_yaml(...).
+# Every double is written with a decimal point (ROS parameters are typed). Derivations and
+# measured accuracy of each method: docs/estimator.md.
+ssarm_estimator:
+  ros__parameters:
+    # --- method -----------------------------------------------------------------------------
+    method: kalman               # kalman | sise | momentum_observer | paper (docs/estimator.md)
+    compensation: full           # nominal model removed first: none (pure TDE) | gravity | full
+    # Constant inertia estimate M_bar (eq. 31 of the paper; used by `paper` and by
+    # compensation none/gravity). Note: the paper's "lower bounds of the eigenvalues of M(q)"
+    # are impossible for this arm: the URDF's M(q) has eigenvalues 0.013 ... 3.2 kg m^2.
+    m_bar: [5.11, 4.06, 3.17, 1.25]
+    # Noise variances per joint (1 or n values). The paper (eq. 34) uses 0.15 for both; in
+    # paper mode they do not change the estimate at all (see docs/estimator.md, eq. 24).
+    r_w: [0.000001]              # (N m)^2 per sample: change of the unmodelled torque
+    r_v: [0.0025]                # (N m)^2: joint torque sensor noise (0.05 N m std)
+    force_rate: 0.2              # N/sqrt(s): random-walk prior of the wrench (kalman only)
+    components: force            # force (3 components) | wrench (6; needs n >= 6 joints)
+    singular_threshold: 0.05     # m: smallest singular value of J^T before damping
+
+    # --- filter -----------------------------------------------------------------------------
+    # Critically damped low-pass applied alike to the measured torque, the model torque and
+    # the acceleration (filtered derivative of the measured velocity): delay order/(2 pi fc).
+    cutoff: 40.0                 # Hz per section
+    filter_order: 2              # 2 sections: 8.0 ms delay at 40 Hz
+
+    # --- drift control ----------------------------------------------------------------------
+    tare_duration: 0.1           # s averaged by the start-up tare and by ~/tare
+    calibration: manual          # off | startup | manual (learn while `calibrating` is true)
+    calibration_duration: 0.0    # s of start-up free motion fitted when calibration: startup
+    calibration_terms: [offset, gravity, inertia, viscous, coulomb, stribeck]
+    calibration_ridge: 0.0001
+    coulomb_velocity: 0.01       # rad/s, smooth sign tanh(qd / v)
+    stribeck_velocity: 0.05      # rad/s
+    calibrating: false           # set true while the tool is free: ros2 param set ... true
+    max_gap: 0.1                 # s: a larger stamp step restarts the filters
+
+    # --- node -------------------------------------------------------------------------------
+    urdf: ''                     # empty: the package's config/ssarm3.urdf
+    base_link: base_link
+    tip_link: tool0
+    frame: base                  # base (base_link) | tool (tip link)
+    reliable: false              # false: sensor-data QoS (best effort); true for lockstep runs
+    input_topic: /joint_states
+    output_topic: /estimated_wrench

@@ -1,0 +1,167 @@
+"""Model compensation: the delay-matched, low-passed joint residual tau_model - tau_measured.
+
+Two forms compute the same quantity r = L[J^T F - Y theta] (L: first-order low-pass, fc = cutoff):
+- `acceleration` (TDE+SISE, paper): r = L[tau_model(q, qd, qdd) - tau] with qdd the backward
+  difference of qd; as rnea is linear in qdd, L[M qdd] is M times the filtered acceleration.
+  tau_model per `compensation`: none = M_bar qdd (pure TDE: everything else is taken as constant
+  and removed by the tare), gravity = M_bar qdd + G_nominal(q), full = nominal rigid-body RNEA.
+- `momentum` (momentum observer): r = L[p'] - L[tau + C^T qd - G] with p = M(q) qd, so that no
+  acceleration is formed (De Luca and Mattone 2005); C^T qd = M' qd - C qd with M' the backward
+  difference of M (as orocos KDL's ChainExternalWrenchEstimator does).
+Everything is computed for a whole chunk of samples at once and carries its state to the next.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ssarm_force_estimator.estimation.calibration import Regressor
+from ssarm_force_estimator.estimation.filters import derivative, lowpass, lowpass_alpha
+from ssarm_force_estimator.model import RobotModel
+
+
+@dataclass
+class Signals:
+    """Per-sample outputs of the pipeline for one chunk (N samples)."""
+
+    jacobian: np.ndarray     # (N, 6, n) tip Jacobian, base frame
+    residual: np.ndarray     # (N, n) low-passed residual r (nominal model)
+    correction: np.ndarray   # (N, n) low-passed calibrated term L[Y theta]
+    regressor: np.ndarray | None  # (N, n, p) L[Y], only while a fit collects samples
+    qdd: np.ndarray          # (N, n) filtered acceleration (raw unless keep_acceleration)
+    tau: np.ndarray          # (N, n) measured torque
+
+
+class ResidualPipeline:
+    """Stateful computation of `Signals` from (dt, q, qd, tau) chunks."""
+
+    def __init__(self, model: RobotModel, form: str, compensation: str, m_bar: np.ndarray,
+                 cutoff: float, regressor: Regressor | None, order: int = 2) -> None:
+        if form not in ('acceleration', 'momentum'):
+            raise ValueError(f'unknown residual form {form!r}')
+        self.model = model
+        self.form = form
+        self.compensation = 'full' if form == 'momentum' else compensation
+        self.m_bar = np.asarray(m_bar, dtype=float)
+        self.cutoff = cutoff
+        if order not in (1, 2):
+            raise ValueError(f'filter order must be 1 or 2, got {order}')
+        self.order = order
+        self.regressor = regressor
+        self.size = regressor.size if regressor is not None else 0
+        self.state: dict[str, np.ndarray] | None = None
+        self.keep_acceleration = False   # filter qdd too (only the paper's eq. 10 needs it)
+
+    def reset(self) -> None:
+        """Forget the filter states: the next sample primes them (taken at rest, qdd = 0)."""
+        self.state = None
+
+    def _gravity(self, q: np.ndarray, gravity_block: np.ndarray | None) -> np.ndarray:
+        if gravity_block is not None:
+            return gravity_block @ self.regressor.nominal_moments
+        return self.model.gravity_torques(q)
+
+    def set_correction_state(self, ly: np.ndarray, ly2: np.ndarray | None,
+                             theta: np.ndarray) -> None:
+        """Set the filter states of L[Y theta] from those of L[Y] (after theta changed)."""
+        if self.state is not None:
+            self.state['lyt'] = ly @ theta
+            if ly2 is not None:
+                self.state['c2'] = ly2 @ theta
+
+    def regressor_states(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Return the filter states of L[Y] (first and second section), if tracked."""
+        if self.state is None:
+            return None, None
+        return self.state.get('ly'), self.state.get('ly2')
+
+    def run(self, dt: np.ndarray, q: np.ndarray, qd: np.ndarray, tau: np.ndarray,
+            theta: np.ndarray, keep_regressor: bool) -> Signals:
+        """Process N samples; dt[k] is the step to sample k (dt[0] unused after a reset).
+
+        L[Y] (N, n, p) is filtered only when `keep_regressor` (a fit is collecting samples);
+        otherwise only the n-vector L[Y theta] is, which is far cheaper.
+        """
+        model = self.model
+        n_samples, n = q.shape
+        fresh = self.state is None
+        dt = np.array(dt, dtype=float, copy=True)
+        alpha = lowpass_alpha(dt, self.cutoff)
+        if fresh:
+            dt[0] = 1.0
+            alpha[0] = 1.0
+        st = self.state if not fresh else {}
+        jac = model.jacobian(q)
+        gravity_block = None
+        needs_g = self.compensation == 'gravity' or self.form == 'momentum'
+        use_regressor = self.regressor is not None and self.size > 0 and (
+            keep_regressor or bool(theta.any()))
+        uses_gravity_term = use_regressor and 'gravity' in self.regressor.terms
+        if uses_gravity_term or (needs_g and self.regressor is not None):
+            gravity_block = self.regressor.gravity_regressor(q)
+        qd_prev = qd[0] if fresh else st['qd']
+        qdd_raw = (qd - np.concatenate([qd_prev[None], qd[:-1]])) / dt[:, None]
+        ly = None
+        new_state: dict[str, np.ndarray] = {}
+        if use_regressor:
+            y = self.regressor(q, qd, gravity_block if uses_gravity_term else None, qdd_raw)
+            if keep_regressor:
+                ly_prev = st['ly'] if not fresh and 'ly' in st else y[0]
+                ly = lowpass(y, alpha, ly_prev)
+                correction = ly @ theta
+                new_state['ly'] = ly[-1].copy()
+            else:
+                yt = y @ theta
+                correction = lowpass(yt, alpha, st['lyt'] if 'lyt' in st else yt[0])
+            new_state['lyt'] = correction[-1].copy()
+        else:
+            correction = np.zeros((n_samples, n))
+        if self.keep_acceleration:
+            qdd_f = lowpass(qdd_raw, alpha, np.zeros(n) if fresh else st['qdd'])
+            new_state['qdd'] = qdd_f[-1].copy()
+        else:
+            qdd_f = qdd_raw
+        new_state['qd'] = qd[-1].copy()
+        if self.form == 'acceleration':
+            if self.compensation == 'full':
+                model_tau = model.rnea(q, qd, qdd_raw)
+            else:
+                model_tau = qdd_raw * self.m_bar
+                if self.compensation == 'gravity':
+                    model_tau = model_tau + self._gravity(q, gravity_block)
+            x = model_tau - tau
+            residual = lowpass(x, alpha, x[0] if fresh else st['r'])
+            new_state['r'] = residual[-1].copy()
+        else:
+            mass = model.mass_matrix(q)
+            momentum = np.einsum('kij,kj->ki', mass, qd)
+            bias = model.rnea(q, qd, np.zeros_like(qd))       # C qd + G
+            grav = self._gravity(q, gravity_block)
+            mass_prev = mass[0] if fresh else st['mass']
+            mass_dot = (mass - np.concatenate([mass_prev[None], mass[:-1]])) / dt[:, None, None]
+            ct_qd = np.einsum('kij,kj->ki', mass_dot, qd) - (bias - grav)
+            known = tau + ct_qd - grav
+            p_prev = momentum[0] if fresh else st['p']
+            dp = derivative(momentum, dt, alpha, p_prev, np.zeros(n) if fresh else st['dp'])
+            lk = lowpass(known, alpha, known[0] if fresh else st['known'])
+            residual = dp - lk
+            new_state.update(mass=mass[-1].copy(), p=momentum[-1].copy(), dp=dp[-1].copy(),
+                             known=lk[-1].copy())
+        if self.order == 2:
+            # Second section of the critically damped low-pass, applied to every output alike.
+            def stage(name: str, x: np.ndarray) -> np.ndarray:
+                y = lowpass(x, alpha, x[0] if fresh or name not in st else st[name])
+                new_state[name] = y[-1].copy()
+                return y
+            residual = stage('r2', residual)
+            if use_regressor:
+                correction = stage('c2', correction)
+            if self.keep_acceleration:
+                qdd_f = stage('qdd2', qdd_f)
+            if ly is not None:
+                ly = stage('ly2', ly)
+        self.state = new_state
+        return Signals(jacobian=jac, residual=residual, correction=correction, regressor=ly,
+                       qdd=qdd_f, tau=tau)

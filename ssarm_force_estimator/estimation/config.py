@@ -1,0 +1,177 @@
+"""Estimator configuration: one flat set of keys shared by the node's parameters and the tools."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
+import math
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+METHODS = ('sise', 'kalman', 'momentum_observer', 'paper')
+COMPENSATIONS = ('none', 'gravity', 'full')
+CALIBRATIONS = ('off', 'startup', 'manual')
+CALIBRATION_TERMS = ('offset', 'gravity', 'inertia', 'viscous', 'coulomb', 'stribeck')
+COMPONENTS = ('force', 'wrench')
+FRAMES = ('base', 'tool')
+NODE_NAME = 'ssarm_estimator'
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """All settings of the estimator and its node; see config/estimator.yaml for the meaning.
+
+    Vector settings (m_bar, r_w, r_v) are per-joint diagonals; one value applies to every joint
+    and an empty m_bar means "diagonal of the nominal M(q) at q = 0".
+    """
+
+    method: str = 'kalman'
+    compensation: str = 'full'
+    m_bar: tuple[float, ...] = ()
+    r_w: tuple[float, ...] = (1e-6,)
+    r_v: tuple[float, ...] = (2.5e-3,)
+    cutoff: float = 40.0
+    filter_order: int = 2
+    force_rate: float = 0.2
+    components: str = 'force'
+    singular_threshold: float = 0.05
+    tare_duration: float = 0.1
+    calibration: str = 'manual'
+    calibration_duration: float = 0.0
+    calibration_terms: tuple[str, ...] = CALIBRATION_TERMS
+    calibration_ridge: float = 1e-4
+    coulomb_velocity: float = 0.01
+    stribeck_velocity: float = 0.05
+    calibrating: bool = False
+    max_gap: float = 0.1
+    # Node-level settings (same flat namespace as the ROS parameters).
+    urdf: str = ''
+    base_link: str = 'base_link'
+    tip_link: str = 'tool0'
+    frame: str = 'base'
+    reliable: bool = False
+    input_topic: str = '/joint_states'
+    output_topic: str = '/estimated_wrench'
+
+    def __post_init__(self) -> None:
+        """Reject any value the estimator cannot use, with the reason."""
+        _one_of('method', self.method, METHODS)
+        _one_of('compensation', self.compensation, COMPENSATIONS)
+        _one_of('calibration', self.calibration, CALIBRATIONS)
+        _one_of('components', self.components, COMPONENTS)
+        _one_of('frame', self.frame, FRAMES)
+        for name in ('m_bar', 'r_w', 'r_v'):
+            values = getattr(self, name)
+            if not all(math.isfinite(v) and v > 0.0 for v in values):
+                raise ValueError(f'{name} must be positive finite numbers (a positive-definite '
+                                 f'diagonal), got {list(values)}')
+            if name != 'm_bar' and not values:
+                raise ValueError(f'{name} needs at least one value')
+        for name in ('cutoff', 'singular_threshold', 'max_gap', 'coulomb_velocity', 'force_rate',
+                     'stribeck_velocity'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f'{name} must be a positive finite number, got {value}')
+        if self.filter_order not in (1, 2):
+            raise ValueError(f'filter_order must be 1 or 2, got {self.filter_order}')
+        for name in ('tare_duration', 'calibration_duration', 'calibration_ridge'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f'{name} must be a non-negative finite number, got {value}')
+        unknown = [t for t in self.calibration_terms if t not in CALIBRATION_TERMS]
+        if unknown:
+            raise ValueError(f'calibration_terms: unknown {unknown}, '
+                             f'known {list(CALIBRATION_TERMS)}')
+        for name in ('base_link', 'tip_link', 'input_topic', 'output_topic'):
+            if not getattr(self, name):
+                raise ValueError(f'{name} must not be empty')
+
+    @classmethod
+    def parameter_names(cls) -> tuple[str, ...]:
+        """Return the flat parameter names."""
+        return tuple(f.name for f in fields(cls))
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> EstimatorConfig:
+        """Build a config from flat keys; an unknown key or a bad value raises ValueError."""
+        known = set(cls.parameter_names())
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f'unknown estimator parameter(s) {unknown}; known: {sorted(known)}')
+        defaults = cls()
+        values: dict[str, Any] = {}
+        for key, value in data.items():
+            values[key] = _coerce(key, value, getattr(defaults, key))
+        return cls(**values)
+
+    @classmethod
+    def from_yaml(cls, path: str | Path, overrides: Mapping[str, Any] | None = None
+                  ) -> EstimatorConfig:
+        """Read a ROS 2 params file (`ssarm_estimator:` or `/**:` with `ros__parameters`)."""
+        try:
+            with open(path, encoding='utf-8') as stream:
+                document = yaml.safe_load(stream) or {}
+        except (OSError, yaml.YAMLError) as exc:
+            raise ValueError(f'cannot read estimator params file {path}: {exc}') from exc
+        if not isinstance(document, dict):
+            raise ValueError(f'{path}: expected a mapping of node names')
+        params: dict[str, Any] = {}
+        for node in ('/**', NODE_NAME, '/' + NODE_NAME):
+            section = document.get(node)
+            if isinstance(section, dict):
+                ros = section.get('ros__parameters', {})
+                if not isinstance(ros, dict):
+                    raise ValueError(f'{path}: {node}.ros__parameters must be a mapping')
+                params.update(ros)
+        if not params and not any(k in document for k in ('/**', NODE_NAME, '/' + NODE_NAME)):
+            raise ValueError(f'{path}: no "{NODE_NAME}:" or "/**:" section with ros__parameters')
+        params.update(overrides or {})
+        return cls.from_dict(params)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Return the flat keys and values (lists for vectors), as ROS parameters take them."""
+        out = asdict(self)
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in out.items()}
+
+    def replace(self, **changes: Any) -> EstimatorConfig:
+        """Return a copy with some keys changed (validated like from_dict)."""
+        data = self.to_dict()
+        data.update(changes)
+        return EstimatorConfig.from_dict(data)
+
+
+def _one_of(name: str, value: str, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ValueError(f'{name} must be one of {list(allowed)}, got {value!r}')
+
+
+def _coerce(key: str, value: Any, default: Any) -> Any:
+    """Convert a YAML/ROS value to the type of the default, or raise ValueError."""
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ValueError(f'{key} must be true or false, got {value!r}')
+        return value
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f'{key} must be an integer, got {value!r}')
+        return value
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f'{key} must be a number, got {value!r}')
+        return float(value)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise ValueError(f'{key} must be a string, got {value!r}')
+        return value
+    if isinstance(default, tuple):
+        items = list(value) if isinstance(value, list | tuple) else [value]
+        if key == 'calibration_terms':
+            if not all(isinstance(v, str) for v in items):
+                raise ValueError(f'{key} must be a list of strings, got {value!r}')
+            return tuple(items)
+        if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in items):
+            raise ValueError(f'{key} must be a list of numbers, got {value!r}')
+        return tuple(float(v) for v in items)
+    raise ValueError(f'{key}: unsupported value {value!r}')  # pragma: no cover

@@ -1,0 +1,353 @@
+"""The estimator's common machinery (timing, start-up, tare, calibration) and the factory."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ssarm_force_estimator.estimation.calibration import LeastSquares, Regressor
+from ssarm_force_estimator.estimation.compensation import ResidualPipeline, Signals
+from ssarm_force_estimator.estimation.config import EstimatorConfig
+from ssarm_force_estimator.estimation.estimate import Estimate
+from ssarm_force_estimator.estimation.filters import lowpass_alpha, lowpass_noise_factor
+from ssarm_force_estimator.estimation.projection import COMPONENT_INDICES
+from ssarm_force_estimator.model import RobotModel
+
+
+def joint_vector(values: tuple[float, ...], n: int, name: str) -> np.ndarray:
+    """Expand a per-joint setting (one value, or n values) to an array of n."""
+    if len(values) == 1:
+        return np.full(n, float(values[0]))
+    if len(values) != n:
+        raise ValueError(f'{name} needs 1 or {n} values (one per joint), got {len(values)}')
+    return np.asarray(values, dtype=float)
+
+
+class Estimator:
+    """Base class: turns JointState samples into wrench estimates, one per sample.
+
+    Subclasses provide the residual form and `_forces` (the method proper). This class handles
+    the time line: stamps (dt, gaps, restarts), the start-up window (tare, optional free-motion
+    calibration), tare requests, the `calibrating` flag, frames and the skipping of bad rows.
+    The per-sample `update` runs the same code as `update_batch` on a chunk of one sample.
+    """
+
+    form = 'acceleration'
+
+    def __init__(self, model: RobotModel, config: EstimatorConfig) -> None:
+        self.model = model
+        self.config = config
+        n = model.n
+        self.n = n
+        self.indices = COMPONENT_INDICES[config.components]
+        self.m = len(self.indices)
+        if self.m > n:
+            raise ValueError(f'components={config.components!r} needs {self.m} joints, the chain '
+                             f'has {n}: at most n wrench components are observable from n '
+                             f'joint torques')
+        if config.m_bar:
+            self.m_bar = joint_vector(config.m_bar, n, 'm_bar')
+        else:
+            self.m_bar = np.diag(model.mass_matrix(np.zeros(n))).copy()
+        self.r_w = joint_vector(config.r_w, n, 'r_w')
+        self.r_v = joint_vector(config.r_v, n, 'r_v')
+        self.estimated = np.zeros(6, dtype=bool)
+        self.estimated[list(self.indices)] = True
+        calibrating = config.calibration != 'off' or config.calibrating
+        self.regressor = (Regressor(model, config.calibration_terms, config.coulomb_velocity,
+                                    config.stribeck_velocity)
+                          if calibrating and config.calibration_terms else None)
+        self.p = self.regressor.size if self.regressor is not None else 0
+        self.pipeline = ResidualPipeline(model, self.form, config.compensation, self.m_bar,
+                                         config.cutoff, self.regressor, config.filter_order)
+        self.fit = LeastSquares(self.p, config.calibration_ridge)
+        self.calibrating = config.calibrating
+        self.reset()
+
+    # --- public API -------------------------------------------------------------------------
+
+    def reset(self, calibration: bool = False) -> None:
+        """Forget filters and tare and start over as at start-up; and theta if `calibration`.
+
+        The learned model correction survives a plain reset (a restart of the same robot)
+        unless calibration='startup', whose start-up window fits it again anyway.
+        """
+        self.pipeline.reset()
+        if calibration or not hasattr(self, 'theta'):
+            self.theta = np.zeros(self.p)
+            self.calibrated = False
+            self.r_tare: np.ndarray | None = None
+        keep = self.calibrated and self.config.calibration == 'manual'
+        if not keep:
+            self.r_tare = None
+        self._last_stamp: float | None = None
+        self._last_wrench = np.zeros(6)
+        self._last_raw: np.ndarray | None = None
+        self._last_cov = np.zeros((self.m, self.m))
+        self._last_singular = False
+        self._last_rotation = np.eye(3)
+        self._last_in_window = ''
+        durations = [self.config.tare_duration]
+        startup_fit = self.config.calibration == 'startup' and self.config.calibration_duration > 0
+        if startup_fit:
+            durations.append(self.config.calibration_duration)
+        if keep:   # a fitted model and its tare survive a restart: no start-up tare
+            self._start_window(0.0, fit=False)
+            self._pending_instant_tare = False
+        else:
+            self._start_window(max(durations), fit=startup_fit)
+        self._method_reset()
+        self.resets = getattr(self, 'resets', -1) + 1
+
+    def tare(self) -> None:
+        """Declare the force zero now: over the next tare_duration seconds, or at once if 0."""
+        if self.config.tare_duration <= 0.0 and self._last_raw is not None:
+            self.r_tare = self._last_raw.copy()
+            self._method_restart()
+        else:
+            self._start_window(self.config.tare_duration, fit=False)
+
+    def set_calibrating(self, on: bool) -> None:
+        """Start (True) or end (False) free-motion calibration: the force must be zero meanwhile.
+
+        Ending it fits the model residual to the samples seen and tares on them.
+        """
+        if on and not self.calibrating:
+            self.fit.clear()
+            self._stats_clear()
+        if not on and self.calibrating:
+            self._finish(fit=True)
+            ly, ly2 = self.pipeline.regressor_states()
+            if ly is not None:
+                self.pipeline.set_correction_state(ly, ly2, self.theta)
+        self.calibrating = bool(on)
+
+    @property
+    def stamp(self) -> float | None:
+        """Return the stamp of the last processed sample."""
+        return self._last_stamp
+
+    def update(self, stamp_s: float, q: np.ndarray, qd: np.ndarray, effort: np.ndarray
+               ) -> Estimate:
+        """Process one sample; raise ValueError for a bad one (nothing is changed then)."""
+        q, qd, effort = (np.asarray(v, dtype=float).reshape(1, -1) for v in (q, qd, effort))
+        stamp = float(stamp_s)
+        self._check(np.array([stamp]), q, qd, effort, strict=True)
+        flags: list[str] = []
+        if self._last_stamp is not None:
+            if stamp == self._last_stamp:
+                raise ValueError(f'stamp {stamp} repeats the previous one')
+            if stamp < self._last_stamp:
+                self.reset()
+                flags.append('reset')
+            elif stamp - self._last_stamp > self.config.max_gap:
+                self._restart()
+                flags.append('gap')
+        wrench = self._run(np.array([stamp]), q, qd, effort)[0]
+        if self._last_in_window:
+            flags.append(self._last_in_window)
+        if self._last_singular:
+            flags.append('singular')
+        flags.extend(self._method_flags())
+        cov = np.zeros((6, 6))
+        m = self.m
+        cov[:m, :m] = self._last_cov    # the estimated components are the first m
+        if self.config.frame == 'tool':
+            rotate = np.zeros((6, 6))
+            rotate[:3, :3] = self._last_rotation.T
+            rotate[3:, 3:] = self._last_rotation.T
+            cov = rotate @ cov @ rotate.T
+        valid = not any(f in flags for f in ('calibrating', 'taring', 'singular'))
+        return Estimate(stamp=stamp, wrench=wrench, valid=valid, covariance=cov,
+                        estimated=self.estimated.copy(), frame=self.config.frame,
+                        flags=tuple(flags))
+
+    def update_batch(self, stamps: np.ndarray, q: np.ndarray, qd: np.ndarray,
+                     effort: np.ndarray) -> np.ndarray:
+        """Process N samples; return the wrenches (N, 6), the same as looping `update`.
+
+        Rows `update` would reject (non-finite values, repeated stamps) are skipped and keep
+        the previous output; a stamp going backwards resets, a gap above max_gap restarts the
+        filters. Runs between such events are computed vectorised.
+        """
+        stamps = np.asarray(stamps, dtype=float).reshape(-1)
+        q, qd, effort = (np.asarray(v, dtype=float) for v in (q, qd, effort))
+        count = stamps.shape[0]
+        ok = self._check(stamps, q, qd, effort, strict=False)
+        out = np.empty((count, 6))
+        # Break the data into runs of good rows with increasing stamps and no gaps.
+        good = np.flatnonzero(ok)
+        i = 0
+        while i < count:
+            if not ok[i]:
+                out[i] = self._last_wrench
+                i += 1
+                continue
+            stamp = stamps[i]
+            if self._last_stamp is not None:
+                if stamp == self._last_stamp:
+                    out[i] = self._last_wrench
+                    i += 1
+                    continue
+                if stamp < self._last_stamp:
+                    self.reset()
+                elif stamp - self._last_stamp > self.config.max_gap:
+                    self._restart()
+            # The run continues while the next row is good and its step is in (0, max_gap].
+            start = int(np.searchsorted(good, i))
+            j = i + 1
+            if start + 1 < len(good):
+                rows = good[start:]
+                contiguous = rows - rows[0] == np.arange(len(rows))
+                steps = np.diff(stamps[rows])
+                breaks = ~contiguous[1:] | (steps <= 0.0) | (steps > self.config.max_gap)
+                stop = np.flatnonzero(breaks)
+                j = int(rows[stop[0]]) + 1 if stop.size else int(rows[-1]) + 1
+            out[i:j] = self._run(stamps[i:j], q[i:j], qd[i:j], effort[i:j])
+            i = j
+        return out
+
+    # --- time line --------------------------------------------------------------------------
+
+    def _check(self, stamps: np.ndarray, q: np.ndarray, qd: np.ndarray, effort: np.ndarray,
+               strict: bool) -> np.ndarray:
+        n = self.n
+        for name, v in (('q', q), ('qd', qd), ('effort', effort)):
+            if v.ndim != 2 or v.shape != (stamps.shape[0], n):
+                raise ValueError(f'{name} must have shape ({stamps.shape[0]}, {n}) in joint '
+                                 f'order {list(self.model.joint_names)}, got {v.shape}')
+        ok = (np.isfinite(stamps) & np.isfinite(q).all(1) & np.isfinite(qd).all(1)
+              & np.isfinite(effort).all(1))
+        if strict and not ok.all():
+            raise ValueError('non-finite stamp, position, velocity or effort')
+        return ok
+
+    def _start_window(self, duration: float, fit: bool) -> None:
+        self._window = duration if duration > 0.0 else None
+        self._window_end: float | None = None
+        self._window_fit = fit and duration > 0.0
+        if fit:
+            self.fit.clear()
+        self._stats_clear()
+        if self._window is None:
+            self._pending_instant_tare = True
+        else:
+            self._pending_instant_tare = False
+
+    def _stats_clear(self) -> None:
+        self._sum_r = np.zeros(self.n)
+        self._sum_y = np.zeros((self.n, self.p))
+        self._count = 0
+
+    def _finish(self, fit: bool) -> None:
+        """End a tare/calibration window: fit theta (if asked), then tare on the same samples."""
+        if fit:
+            self.theta = self.fit.solve()
+            self.calibrated = True
+        if self._count:
+            self.r_tare = (self._sum_r + self._sum_y @ self.theta) / self._count
+        self._window = None
+        self._window_end = None
+        self._window_fit = False
+        self._method_restart()
+
+    def _restart(self) -> None:
+        """A gap: restart the filters from the next sample, keep tare and calibration."""
+        self.pipeline.reset()
+        self._method_restart()
+
+    def _run(self, stamps: np.ndarray, q: np.ndarray, qd: np.ndarray, tau: np.ndarray
+             ) -> np.ndarray:
+        """Process a run of good samples with increasing stamps (no gap, no reset inside)."""
+        count = stamps.shape[0]
+        prev = self._last_stamp if self._last_stamp is not None else stamps[0]
+        dt = np.empty(count)
+        dt[0] = stamps[0] - prev
+        dt[1:] = stamps[1:] - stamps[:-1]
+        keep = self.p > 0 and ((self._window is not None and self._window_fit)
+                               or self.calibrating)
+        sig = self.pipeline.run(dt, q, qd, tau, self.theta, keep)
+        raw = sig.residual + sig.correction
+        if self.r_tare is None or self._pending_instant_tare:
+            self.r_tare = raw[0].copy()
+            self._pending_instant_tare = False
+        forces = np.empty((count, self.m))
+        singular = np.zeros(count, dtype=bool)
+        k = 0
+        while k < count:
+            stop = count
+            window = self._window is not None
+            if window and self._window_end is None:
+                self._window_end = float(stamps[k]) + float(self._window)
+            if window:
+                stop = k + int(np.searchsorted(stamps[k:], self._window_end, side='left'))
+                stop = max(stop, k)
+            if window or self.calibrating:
+                self._accumulate(sig, k, stop)
+                if stop > k and stop == count:
+                    self._last_in_window = ('calibrating' if self._window_fit or self.calibrating
+                                            else 'taring')
+            if stop == count and not (window or self.calibrating):
+                self._last_in_window = ''
+            if stop > k:
+                rho = raw[k:stop] - self.r_tare
+                f, s = self._forces(sig, rho, k, stop)
+                forces[k:stop] = f
+                singular[k:stop] = s
+            if window and stop < count:
+                fit = self._window_fit
+                self._finish(fit=fit)
+                if fit and sig.regressor is not None:
+                    raw[stop:] = sig.residual[stop:] + sig.regressor[stop:] @ self.theta
+                    self.pipeline.set_correction_state(*self.pipeline.regressor_states(),
+                                                       self.theta)
+            k = stop
+        self._last_raw = raw[-1].copy()
+        self._last_stamp = float(stamps[-1])
+        self._last_singular = bool(singular[-1])
+        wrench = np.zeros((count, 6))
+        wrench[:, list(self.indices)] = forces
+        if self.config.frame == 'tool':
+            rot = self.model.fk(q)[:, :3, :3]
+            wrench[:, :3] = np.einsum('kji,kj->ki', rot, wrench[:, :3])
+            wrench[:, 3:] = np.einsum('kji,kj->ki', rot, wrench[:, 3:])
+            self._last_rotation = rot[-1]
+        self._last_wrench = wrench[-1].copy()
+        return wrench
+
+    def _accumulate(self, sig: Signals, start: int, stop: int) -> None:
+        if stop <= start:
+            return
+        r = sig.residual[start:stop]
+        self._count += stop - start
+        if sig.regressor is None:   # a tare only: theta is fixed, L[Y theta] is enough
+            self._sum_r += (r + sig.correction[start:stop]).sum(axis=0)
+            return
+        y = sig.regressor[start:stop]
+        self._sum_r += r.sum(axis=0)
+        self._sum_y += y.sum(axis=0)
+        self.fit.add(y, -r)
+
+    def _measurement_variance(self) -> np.ndarray:
+        """Variance of the low-passed torque noise at the nominal sample time (1 kHz)."""
+        if getattr(self, '_variance_cache', None) is None:
+            alpha = float(lowpass_alpha(1e-3, self.config.cutoff))
+            self._variance_cache = self.r_v * lowpass_noise_factor(alpha,
+                                                                   self.config.filter_order)
+        return self._variance_cache
+
+    # --- method hooks -----------------------------------------------------------------------
+
+    def _method_reset(self) -> None:
+        self._method_restart()
+
+    def _method_restart(self) -> None:
+        """The residual jumped (tare, calibration, gap): restart the method's own state."""
+
+    def _method_flags(self) -> tuple[str, ...]:
+        return ()
+
+    def _forces(self, sig: Signals, rho: np.ndarray, start: int, stop: int
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """Return the estimated components (stop - start, m) and singular flags."""
+        raise NotImplementedError
+

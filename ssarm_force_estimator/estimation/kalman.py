@@ -1,0 +1,62 @@
+"""Beyond the paper: a Kalman filter of the wrench (random walk) on the compensated residual.
+
+Measurement: rho_k = G_k F_k + v_k with G_k = J_k^T S, v the (low-passed) joint noise of
+variance R = r_v * (filter factor) per joint; model: F_k = F_{k-1} + w_k, var w = q_F I, with
+q_F = force_rate^2 dt. Unlike the unbiased input estimate of SISE (which must follow an
+arbitrary input and so cannot average), the random-walk prior gives each direction of F its own
+bandwidth: directions J^T barely reaches (small singular values, the 4-DOF arm has one at
+~0.13 m) are smoothed more, well-measured ones follow fast. The same residual pipeline, tare
+and calibration as the other methods.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ssarm_force_estimator.estimation.compensation import Signals
+from ssarm_force_estimator.estimation.estimator import Estimator
+from ssarm_force_estimator.estimation.projection import damping, dls, input_matrix
+
+NOMINAL_DT = 1e-3
+
+
+class KalmanEstimator(Estimator):
+    """Random-walk Kalman filter of the wrench components on the joint residual."""
+
+    form = 'acceleration'   # one RNEA per sample (the momentum form needs M(q) as well)
+
+    def _method_restart(self) -> None:
+        self._started = False
+
+    def _forces(self, sig: Signals, rho: np.ndarray, start: int, stop: int
+                ) -> tuple[np.ndarray, np.ndarray]:
+        g_all = input_matrix(sig.jacobian[start:stop], self.indices)
+        _, singular = damping(g_all, self.config.singular_threshold)
+        variance = self._measurement_variance()
+        r_inv = 1.0 / variance
+        q_f = self.config.force_rate ** 2 * NOMINAL_DT
+        count = stop - start
+        out = np.empty((count, self.m))
+        k0 = 0
+        eye = np.eye(self.m)
+        if not self._started:
+            f0, gain, _ = dls(g_all[:1], rho[:1], r_inv, self.config.singular_threshold)
+            self._force = f0[0]
+            self._p = (gain[0] * variance) @ gain[0].T
+            out[0] = self._force
+            self._started = True
+            k0 = 1
+        force, p = self._force, self._p
+        r_diag = np.diag(variance)
+        for k in range(k0, count):
+            g = g_all[k]
+            p_prior = p + q_f * eye
+            pg = p_prior @ g.T                                   # m x n
+            gain = np.linalg.solve(g @ pg + r_diag, pg.T).T      # P- G^T (G P- G^T + R)^-1
+            force = force + gain @ (rho[k] - g @ force)
+            p = p_prior - gain @ pg.T
+            p = 0.5 * (p + p.T)
+            out[k] = force
+        self._force, self._p = force, p
+        self._last_cov = p
+        return out, singular

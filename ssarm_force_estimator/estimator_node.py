@@ -1,0 +1,300 @@
+"""ROS 2 node ssarm_estimator: /joint_states in, /estimated_wrench out, one estimate per sample."""
+
+from __future__ import annotations
+
+import math
+import sys
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from geometry_msgs.msg import WrenchStamped
+import numpy as np
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from ssarm_force_estimator.estimation import EstimatorConfig, make_estimator
+from ssarm_force_estimator.estimation.config import NODE_NAME
+from ssarm_force_estimator.model import RobotModel, UrdfError
+from ssarm_force_estimator.resources import default_urdf_path
+
+DESCRIPTIONS = {
+    'method': 'kalman | sise | momentum_observer | paper (docs/estimator.md)',
+    'force_rate': 'random-walk intensity of the wrench prior, N/sqrt(s) (kalman)',
+    'compensation': 'nominal model removed before estimation: none | gravity | full',
+    'm_bar': 'diagonal of the constant inertia estimate M_bar, kg m^2 (1 or n values; empty: '
+             'diag M(0))',
+    'r_w': 'process noise variance per joint and sample, (N m)^2 (1 or n values)',
+    'r_v': 'joint torque sensor noise variance, (N m)^2 (1 or n values)',
+    'cutoff': 'cutoff of each section of the residual/acceleration low-pass, Hz',
+    'filter_order': 'number of first-order sections of that low-pass (1 or 2)',
+    'components': 'force (3 components, n >= 3) | wrench (6, n >= 6)',
+    'singular_threshold': 'smallest singular value of J^T below which the solution is damped, m',
+    'tare_duration': 'seconds averaged by the start-up tare and by ~/tare (0 = one sample)',
+    'calibration': 'off | startup (fit while the start-up window lasts) | manual (calibrating)',
+    'calibration_duration': 'length of the start-up free-motion fit, s',
+    'calibration_terms': 'offset, gravity, inertia, viscous, coulomb, stribeck',
+    'calibration_ridge': 'relative ridge of the calibration fit',
+    'coulomb_velocity': 'velocity scale of the smooth Coulomb sign tanh(qd / v), rad/s',
+    'stribeck_velocity': 'Stribeck velocity of the calibration regressor, rad/s',
+    'calibrating': 'true while the tool is known to be free: the model residual is learned',
+    'max_gap': 'a stamp step above this restarts the filters (s)',
+    'urdf': 'URDF file of the arm (empty: the package SS-arm III)',
+    'base_link': 'first link of the chain; the base frame',
+    'tip_link': 'tool link: the wrench acts at its origin',
+    'frame': 'frame of /estimated_wrench: base (base_link) | tool (tip link)',
+    'reliable': 'reliable QoS on /joint_states (default: sensor-data best effort)',
+    'input_topic': 'JointState input topic',
+    'output_topic': 'WrenchStamped output topic',
+}
+READ_ONLY = ('reliable', 'input_topic', 'output_topic')
+RANGES = {'cutoff': (0.01, 1000.0), 'singular_threshold': (1e-6, 10.0),
+          'tare_duration': (0.0, 60.0), 'calibration_duration': (0.0, 3600.0),
+          'max_gap': (1e-4, 3600.0)}
+STATUS_PERIOD = 0.1      # s of stamp time between ~/status messages
+WARN_PERIOD = 2.0        # s between repeated warnings of one kind
+QUEUE_DEPTH = 1000       # samples of /joint_states queued while a callback runs (1 s at 1 kHz)
+
+
+def _descriptor(name: str, value: Any) -> ParameterDescriptor:
+    descriptor = ParameterDescriptor(description=DESCRIPTIONS.get(name, name),
+                                     read_only=name in READ_ONLY)
+    if name in RANGES and isinstance(value, float):
+        low, high = RANGES[name]
+        descriptor.floating_point_range = [FloatingPointRange(from_value=low, to_value=high)]
+    return descriptor
+
+
+def load_model(config: EstimatorConfig) -> RobotModel:
+    """Build the chain's model from the config's URDF and links (raise ValueError with why)."""
+    path = config.urdf or str(default_urdf_path())
+    try:
+        return RobotModel.from_urdf(path, config.base_link, config.tip_link)
+    except UrdfError as exc:
+        raise ValueError(str(exc)) from exc
+
+
+class EstimatorNode(Node):
+    """Thin wrapper around the estimation core: parameters, mapping, QoS, health, tare."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        defaults = EstimatorConfig().to_dict()
+        for key, value in defaults.items():
+            if isinstance(value, list) and not value:
+                self.declare_parameter(key, Parameter.Type.DOUBLE_ARRAY,
+                                       _descriptor(key, value))
+            else:
+                self.declare_parameter(key, value, _descriptor(key, value))
+        self.config = EstimatorConfig.from_dict(self._values())   # raises with the reason
+        self.model = load_model(self.config)
+        self.estimator = make_estimator(self.model, self.config)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._warned: dict[str, float] = {}
+        self._index_cache: dict[tuple[str, ...], np.ndarray | str] = {}
+        self.received = 0
+        self.published = 0
+        self.skipped = 0
+        self._last_status = -math.inf
+        self._last_valid: bool | None = None
+        # Sensor-data QoS (best effort, volatile) by default, but a deeper queue than its 5
+        # samples: at 1 kHz a 5 ms stall of the executor would already drop data.
+        qos = QoSProfile(depth=QUEUE_DEPTH, reliability=ReliabilityPolicy.RELIABLE
+                         if self.config.reliable else qos_profile_sensor_data.reliability,
+                         durability=qos_profile_sensor_data.durability)
+        self._pub = self.create_publisher(WrenchStamped, self.config.output_topic, 10)
+        self._status_pub = self.create_publisher(DiagnosticStatus, '~/status', 10)
+        self._sub = self.create_subscription(JointState, self.config.input_topic,
+                                             self._on_joint_state, qos)
+        self._tare_srv = self.create_service(Trigger, '~/tare', self._on_tare)
+        self._frame_id = (self.config.base_link if self.config.frame == 'base'
+                          else self.config.tip_link)
+        self.get_logger().info(
+            f'{self.config.method} estimator on {self.model.n} joints '
+            f'{list(self.model.joint_names)} ({self.config.base_link} -> '
+            f'{self.config.tip_link}); {self.config.input_topic} -> {self.config.output_topic} '
+            f'in {self._frame_id}')
+
+    # --- parameters -------------------------------------------------------------------------
+
+    def _values(self, changes: list[Parameter] | None = None) -> dict[str, Any]:
+        values = {}
+        for key in EstimatorConfig.parameter_names():
+            param = self.get_parameter_or(key, Parameter(key, Parameter.Type.NOT_SET))
+            if param.type_ != Parameter.Type.NOT_SET:
+                values[key] = param.value
+        for param in changes or []:
+            values[param.name] = param.value
+        return {k: list(v) if not isinstance(v, str | bool | int | float) else v
+                for k, v in values.items()}
+
+    def _on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        try:
+            config = EstimatorConfig.from_dict(self._values(parameters))
+            model = self.model
+            if (config.urdf, config.base_link, config.tip_link) != (
+                    self.config.urdf, self.config.base_link, self.config.tip_link):
+                model = load_model(config)
+            changed = {p.name for p in parameters}
+            if changed == {'calibrating'}:
+                self.estimator.set_calibrating(config.calibrating)
+            else:
+                estimator = make_estimator(model, config)
+                estimator.calibrating = self.estimator.calibrating
+                old = self.estimator
+                if model is self.model and old.calibrated and old.p == estimator.p \
+                        and config.calibration == 'manual':
+                    # Keep what free-motion calibration learned across a re-tuning.
+                    estimator.theta = old.theta.copy()
+                    estimator.calibrated = True
+                    estimator.r_tare = None if old.r_tare is None else old.r_tare.copy()
+                    estimator.reset()
+                self.model, self.estimator = model, estimator
+                self._index_cache.clear()
+            self.config = config
+            self._frame_id = config.base_link if config.frame == 'base' else config.tip_link
+        except ValueError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self.get_logger().info(f'parameters {sorted(changed)} set')
+        return SetParametersResult(successful=True)
+
+    # --- samples ----------------------------------------------------------------------------
+
+    def _warn(self, kind: str, message: str) -> None:
+        now = self.get_clock().now().nanoseconds * 1e-9
+        if now - self._warned.get(kind, -math.inf) >= WARN_PERIOD:
+            self._warned[kind] = now
+            self.get_logger().warning(message)
+
+    def _indices(self, names: tuple[str, ...]) -> np.ndarray | str:
+        cached = self._index_cache.get(names)
+        if cached is None:
+            where = {name: i for i, name in enumerate(names)}
+            missing = [j for j in self.model.joint_names if j not in where]
+            if missing:
+                cached = f'JointState lacks joints {missing} (has {list(names)})'
+            elif len(where) != len(names):
+                cached = f'JointState names repeat: {list(names)}'
+            else:
+                cached = np.array([where[j] for j in self.model.joint_names])
+            if len(self._index_cache) > 64:
+                self._index_cache.clear()
+            self._index_cache[names] = cached
+        return cached
+
+    def _on_joint_state(self, msg: JointState) -> None:
+        self.received += 1
+        names = tuple(msg.name)
+        index = self._indices(names)
+        if isinstance(index, str):
+            return self._skip('names', index)
+        count = len(names)
+        for field in ('position', 'velocity', 'effort'):
+            length = len(getattr(msg, field))
+            if length != count:
+                what = 'missing' if length == 0 else f'{length} values for {count} names'
+                return self._skip(field, f'JointState {field} {what}: sample skipped')
+        q = np.asarray(msg.position, dtype=float)[index]
+        qd = np.asarray(msg.velocity, dtype=float)[index]
+        effort = np.asarray(msg.effort, dtype=float)[index]
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        previous = self.estimator.stamp
+        try:
+            estimate = self.estimator.update(stamp, q, qd, effort)
+        except ValueError as exc:
+            return self._skip('value', f'sample skipped: {exc}')
+        if 'reset' in estimate.flags:
+            self.get_logger().warning(
+                f'stamp went back from {previous:.6f} to {stamp:.6f} s: estimator reset')
+        elif 'gap' in estimate.flags:
+            self._warn('gap', f'{stamp - previous:.3f} s gap in {self.config.input_topic} '
+                       f'(max_gap {self.config.max_gap} s): filters restarted')
+        wrench = estimate.wrench
+        if not np.all(np.isfinite(wrench)):
+            return self._skip('nonfinite', 'non-finite estimate not published (estimator reset)',
+                              reset=True)
+        out = WrenchStamped()
+        out.header.stamp = msg.header.stamp
+        out.header.frame_id = self._frame_id
+        f = out.wrench.force
+        t = out.wrench.torque
+        f.x, f.y, f.z, t.x, t.y, t.z = (float(v) for v in wrench)
+        self._pub.publish(out)
+        self.published += 1
+        if stamp - self._last_status >= STATUS_PERIOD or estimate.valid != self._last_valid \
+                or stamp < self._last_status:
+            self._publish_status(estimate)
+        return None
+
+    def _skip(self, kind: str, message: str, reset: bool = False) -> None:
+        self.skipped += 1
+        if reset:
+            self.estimator.reset()
+        self._warn(kind, message)
+
+    def _publish_status(self, estimate: Any) -> None:
+        self._last_status = estimate.stamp
+        self._last_valid = estimate.valid
+        status = DiagnosticStatus()
+        status.name = f'{self.get_name()}: external wrench estimate'
+        status.hardware_id = self.config.tip_link
+        status.level = DiagnosticStatus.OK if estimate.valid else DiagnosticStatus.WARN
+        status.message = ', '.join(estimate.flags) or 'ok'
+        values = {'valid': str(estimate.valid).lower(), 'method': self.config.method,
+                  'covariance_trace': f'{estimate.covariance_trace:.6g}',
+                  'received': str(self.received), 'published': str(self.published),
+                  'skipped': str(self.skipped), 'resets': str(self.estimator.resets),
+                  'calibrated': str(self.estimator.calibrated).lower()}
+        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        self._status_pub.publish(status)
+
+    def _on_tare(self, request: Trigger.Request, response: Trigger.Response
+                 ) -> Trigger.Response:
+        self.estimator.tare()
+        response.success = True
+        duration = self.config.tare_duration
+        response.message = (f'tare over the next {duration} s' if duration > 0
+                            else 'tared on the last sample')
+        self.get_logger().info(response.message)
+        return response
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the node; `--events-executor` (before --ros-args) uses rclpy's EventsExecutor."""
+    argv = list(sys.argv if args is None else args)
+    events = '--events-executor' in argv
+    argv = [a for a in argv if a != '--events-executor']
+    rclpy.init(args=argv)
+    node = None
+    try:
+        node = EstimatorNode()
+        if events:
+            from rclpy.experimental import EventsExecutor
+            executor = EventsExecutor()
+        else:
+            executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        try:
+            executor.spin()
+        except RuntimeError:
+            if rclpy.ok():      # not the context going away under a signal: a real error
+                raise
+    except ValueError as exc:
+        print(f'{NODE_NAME}: {exc}', file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

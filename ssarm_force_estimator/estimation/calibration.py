@@ -40,7 +40,7 @@ class Regressor:
     def gravity_regressor(self, q: np.ndarray) -> np.ndarray:
         """Return Y_g (..., n, 4n) with G(q) = Y_g(q) @ [m_k, m_k c_k] stacked over the links."""
         model = self.model
-        rotations, origins = model._joint_frames(q)
+        rotations, origins = model.joint_frames(q)
         axes = np.einsum('...kij,kj->...ki', rotations, model.axes)
         g = model.gravity
         n = model.n
@@ -65,7 +65,7 @@ class Regressor:
     def inertia_regressor(self, q: np.ndarray, qdd: np.ndarray) -> np.ndarray:
         """Return (..., n, n_links): column k = M_k(q) qdd, link k's share of M(q) qdd."""
         model = self.model
-        lin, ang, rotations = model._com_jacobians(q)
+        lin, ang, rotations = model.com_jacobians(q)
         inertia_world = rotations @ model.inertias @ np.swapaxes(rotations, -1, -2)
         vel = np.einsum('...kaj,...j->...ka', lin, qdd)
         rot = np.einsum('...kaj,...j->...ka', ang, qdd)

@@ -93,7 +93,8 @@ class ResidualPipeline:
             dt[0] = 1.0
             alpha[0] = 1.0
         st = self.state if not fresh else {}
-        jac = model.jacobian(q)
+        frames = model.joint_frames(q)   # one walk of the chain for every model term below
+        jac = model.jacobian(q, frames)
         gravity_block = None
         needs_g = self.compensation == 'gravity' or self.form == 'momentum'
         use_regressor = self.regressor is not None and self.size > 0 and (
@@ -126,7 +127,7 @@ class ResidualPipeline:
         new_state['qd'] = qd[-1].copy()
         if self.form == 'acceleration':
             if self.compensation == 'full':
-                model_tau = model.rnea(q, qd, qdd_raw)
+                model_tau = model.rnea(q, qd, qdd_raw, frames=frames)
             else:
                 model_tau = qdd_raw * self.m_bar
                 if self.compensation == 'gravity':
@@ -135,9 +136,9 @@ class ResidualPipeline:
             residual = lowpass(x, alpha, x[0] if fresh else st['r'])
             new_state['r'] = residual[-1].copy()
         else:
-            mass = model.mass_matrix(q)
+            mass = model.mass_matrix(q, frames)
             momentum = np.einsum('kij,kj->ki', mass, qd)
-            bias = model.rnea(q, qd, np.zeros_like(qd))       # C qd + G
+            bias = model.rnea(q, qd, np.zeros_like(qd), frames=frames)   # C qd + G
             grav = self._gravity(q, gravity_block)
             mass_prev = mass[0] if fresh else st['mass']
             mass_dot = (mass - np.concatenate([mass_prev[None], mass[:-1]])) / dt[:, None, None]

@@ -23,6 +23,8 @@ from ssarm_force_estimator.model.urdf import (
 
 STANDARD_GRAVITY = np.array([0.0, 0.0, -9.81])
 
+Frames = tuple[np.ndarray, np.ndarray]
+
 
 @dataclass(frozen=True)
 class Body:
@@ -135,8 +137,12 @@ class RobotModel:
 
     # --- kinematics -------------------------------------------------------------------------
 
-    def _joint_frames(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Return rotations (..., n, 3, 3) and origins (..., n, 3) of the joint frames."""
+    def joint_frames(self, q: np.ndarray) -> Frames:
+        """Return rotations (..., n, 3, 3) and origins (..., n, 3) of the joint frames.
+
+        Every method below accepts these as `frames` so that a caller needing several terms of
+        the same configuration (Jacobian, gravity, RNEA) walks the chain once.
+        """
         q = np.asarray(q, dtype=float)
         if q.shape[-1] != self.n:
             raise ValueError(f'expected {self.n} joint values, got shape {q.shape}')
@@ -161,7 +167,7 @@ class RobotModel:
 
     def fk(self, q: np.ndarray) -> np.ndarray:
         """Return the tip link's pose in the base frame as homogeneous transforms (..., 4, 4)."""
-        rotations, origins = self._joint_frames(q)
+        rotations, origins = self.joint_frames(q)
         return self._tip_pose(rotations, origins)
 
     def _tip_pose(self, rotations: np.ndarray, origins: np.ndarray) -> np.ndarray:
@@ -184,23 +190,24 @@ class RobotModel:
         jac[..., 3:, :] = np.swapaxes(np.where(self.prismatic[:, None], 0.0, z), -1, -2)
         return jac
 
-    def jacobian(self, q: np.ndarray) -> np.ndarray:
+    def jacobian(self, q: np.ndarray, frames: Frames | None = None) -> np.ndarray:
         """Return the tip's geometric Jacobian (..., 6, n): rows [v; w] in the base frame."""
-        rotations, origins = self._joint_frames(q)
+        rotations, origins = frames if frames is not None else self.joint_frames(q)
         tip = origins[..., -1, :] + rotations[..., -1, :, :] @ self.tip_offset[:3, 3]
         return self._tip_jacobian(rotations, origins, tip)
 
     def fk_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Return the tip pose (..., 4, 4) and Jacobian (..., 6, n) from one chain pass."""
-        rotations, origins = self._joint_frames(q)
+        rotations, origins = self.joint_frames(q)
         pose = self._tip_pose(rotations, origins)
         return pose, self._tip_jacobian(rotations, origins, pose[..., :3, 3])
 
     # --- dynamics ---------------------------------------------------------------------------
 
-    def _com_jacobians(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def com_jacobians(self, q: np.ndarray, frames: Frames | None = None
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return COM linear Jacobians (..., n, 3, n), angular Jacobians and body rotations."""
-        rotations, origins = self._joint_frames(q)
+        rotations, origins = frames if frames is not None else self.joint_frames(q)
         z = self._axes_world(rotations)
         coms = origins + np.einsum('...kij,kj->...ki', rotations, self.coms)
         # lin[k, :, j]: velocity of body k's COM per unit speed of joint j (zero for j > k).
@@ -212,21 +219,21 @@ class RobotModel:
         ang = np.swapaxes(zr[..., None, :, :] * self._lower[:, :, None], -1, -2)
         return lin, ang, rotations
 
-    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+    def mass_matrix(self, q: np.ndarray, frames: Frames | None = None) -> np.ndarray:
         """Return the joint-space inertia matrix M(q) (..., n, n)."""
-        lin, ang, rotations = self._com_jacobians(q)
+        lin, ang, rotations = self.com_jacobians(q, frames)
         inertia_world = rotations @ self.inertias @ np.swapaxes(rotations, -1, -2)
         m = np.einsum('k,...kai,...kaj->...ij', self.masses, lin, lin)
         m += np.einsum('...kai,...kab,...kbj->...ij', ang, inertia_world, ang)
         return 0.5 * (m + np.swapaxes(m, -1, -2))
 
-    def gravity_torques(self, q: np.ndarray) -> np.ndarray:
+    def gravity_torques(self, q: np.ndarray, frames: Frames | None = None) -> np.ndarray:
         """Return G(q) (..., n): the joint torques that hold the chain still against gravity."""
-        lin, _, _ = self._com_jacobians(q)
+        lin, _, _ = self.com_jacobians(q, frames)
         return -np.einsum('k,...kai,a->...i', self.masses, lin, self.gravity)
 
-    def rnea(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
-             gravity: bool = True) -> np.ndarray:
+    def rnea(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, gravity: bool = True,
+             frames: Frames | None = None) -> np.ndarray:
         """Return tau = M(q) qdd + C(q, qd) qd + G(q) by recursive Newton-Euler.
 
         The recursions are prefix sums over the chain (base frame), so they run as a handful of
@@ -234,7 +241,7 @@ class RobotModel:
         """
         qd = np.asarray(qd, dtype=float)[..., None]
         qdd = np.asarray(qdd, dtype=float)[..., None]
-        rotations, origins = self._joint_frames(q)
+        rotations, origins = frames if frames is not None else self.joint_frames(q)
         z = self._axes_world(rotations)
         revolute = ~self.prismatic[:, None]
         zr = np.where(revolute, z, 0.0)

@@ -1,6 +1,7 @@
 """Setuptools description of the ssarm_force_estimator ament_python package."""
 
 from glob import glob
+import os
 
 from setuptools import find_packages, setup
 
@@ -29,7 +30,8 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
-        ('share/' + PACKAGE + '/config', sorted(glob('config/*'))),
+        ('share/' + PACKAGE + '/config', sorted(f for f in glob('config/*') if os.path.isfile(f))),
+        ('share/' + PACKAGE + '/config/scenarios', sorted(glob('config/scenarios/*.yaml'))),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

@@ -11,7 +11,7 @@ from geometry_msgs.msg import WrenchStamped
 import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
@@ -21,6 +21,7 @@ from std_srvs.srv import Trigger
 from ssarm_force_estimator.estimation import EstimatorConfig, make_estimator
 from ssarm_force_estimator.estimation.config import NODE_NAME
 from ssarm_force_estimator.model import RobotModel, UrdfError
+from ssarm_force_estimator.node_runtime import make_executor, spin_until_shutdown
 from ssarm_force_estimator.resources import default_urdf_path
 
 DESCRIPTIONS = {
@@ -273,17 +274,9 @@ def main(args: list[str] | None = None) -> int:
     node = None
     try:
         node = EstimatorNode()
-        if events:
-            from rclpy.experimental import EventsExecutor
-            executor = EventsExecutor()
-        else:
-            executor = SingleThreadedExecutor()
+        executor = make_executor('events' if events else 'single')
         executor.add_node(node)
-        try:
-            executor.spin()
-        except RuntimeError:
-            if rclpy.ok():      # not the context going away under a signal: a real error
-                raise
+        spin_until_shutdown(executor)
     except ValueError as exc:
         print(f'{NODE_NAME}: {exc}', file=sys.stderr)
         return 2

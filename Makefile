@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test lint colcon-check clean
+.PHONY: setup demo test lint colcon-check reproduce clean
 
 setup: $(STAMP)
 
@@ -22,6 +22,10 @@ test: setup lint
 
 lint: setup
 	$(VENV)/bin/ruff check .
+
+# Regenerates docs/results.md and docs/figures/ (Table 2 and Figs. 5-11, a few minutes).
+reproduce: setup
+	$(PY) benchmarks/reproduce_paper.py
 
 # What a user with a full ROS 2 install does: colcon build, executables under lib/<package>.
 colcon-check: setup

@@ -70,13 +70,22 @@ def run_cases(cases: list[str], duration: float, seed: int, bags: Path,
         bag = bags / f'case_{case}'
         write_bag(bag, data['stamps_ns'], tuple(data['names']), data['q'], data['qd'],
                   data['effort'], data['wrench'], force=True)
+        # Free motion of the same case (no force, another seed) for the free-motion
+        # calibration a user runs before contact.
+        free_config = SimConfig.from_yaml(CONFIG / 'sim.yaml', CONFIG / f'case_{case}.yaml',
+                                          overrides={'scenario': 'free', 'seed': seed + 100})
+        free = simulate(free_config, duration)
+        free_bag = bags / f'case_{case}_free'
+        write_bag(free_bag, free['stamps_ns'], tuple(free['names']), free['q'], free['qd'],
+                  free['effort'], free['wrench'], force=True)
         print(f'case {case.upper()}: simulated and wrote {bag} in '
               f'{time.perf_counter() - started:.1f} s', file=sys.stderr, flush=True)
         results[case] = {}
         for method in methods:
             with warnings.catch_warnings():
                 warnings.simplefilter('ignore', UserWarning)  # the paper method's rank warning
-                evaluation = evaluate_bag(bag, method=method, params_file=params_file)
+                evaluation = evaluate_bag(bag, method=method, params_file=params_file,
+                                          calibration_bag=free_bag)
             results[case][method] = evaluation
             m = evaluation.metrics
             print(f'  {method:<18} RMSE {m["rmse_n"]:8.4f} N   {m["percentage_error"]:8.2f} %',
@@ -249,11 +258,17 @@ def markdown(results: dict[str, dict[str, Any]], methods: tuple[str, ...], ns: A
         '(ground truth, base_link) in a rosbag2 (mcap, version 9), written directly from the '
         'simulator core rather than recorded from the ROS graph (same messages, no real-time '
         f'pacing). The bags are in `{_shown_path(ns.bags)}` (not committed).',
+        f'- Each case also gets a free-motion bag (scenario `free`: the same trajectory, no '
+        f'force, seed {ns.seed + 100}). The estimator first runs over it with its `calibrating` '
+        'flag on (what a user does with the node\'s `calibrating` parameter before contact; '
+        'the `paper` method has no calibration and ignores it), then over the case\'s bag.',
         '- Each bag is scored for every method by `evaluate_bag`, the code path of '
-        '`ssarm_evaluate BAG --method M` (`update_batch`, same numbers as the node), with '
+        '`ssarm_evaluate BAG --method M --calibration-bag FREE_BAG` (`update_batch`, same '
+        'numbers as the node), with '
         + (f'the parameters of `{_shown_path(ns.params_file)}`'
            if ns.params_file else 'the estimator defaults')
-        + ', e.g. `ssarm_evaluate ' + f'{_shown_path(ns.bags)}/case_a --method sise'
+        + ', e.g. `ssarm_evaluate ' + f'{_shown_path(ns.bags)}/case_a --method kalman '
+        + f'--calibration-bag {_shown_path(ns.bags)}/case_a_free'
         + (f' --params-file {_shown_path(ns.params_file)}' if ns.params_file else '')
         + ' --json`.',
         '- RMSE = sqrt(mean |F_est - F_true|^2) over the three force components (the norm of '

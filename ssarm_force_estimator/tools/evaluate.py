@@ -81,7 +81,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--tip-link', help='chain tip link (default: params or tool0)')
     parser.add_argument('--params-file', type=Path,
                         help='estimator ROS params file (ssarm_estimator: ros__parameters: ...)')
-    parser.add_argument('--method', choices=METHODS, help='estimation method (default: sise)')
+    parser.add_argument('--method', choices=METHODS,
+                        help='estimation method (default: the params file\'s, else kalman)')
+    parser.add_argument('--calibration-bag', type=Path, metavar='BAG',
+                        help='free-motion bag (no force) to calibrate the model on first')
     parser.add_argument('--joint-states-topic', help='JointState topic (default /joint_states)')
     parser.add_argument('--truth-topic', default=DEFAULT_TRUTH_TOPIC,
                         help=f'ground-truth WrenchStamped topic (default {DEFAULT_TRUTH_TOPIC})')
@@ -240,12 +243,14 @@ def evaluate_bag(bag: Path, *, urdf: Path | None = None, base_link: str | None =
                  tip_link: str | None = None, params_file: Path | None = None,
                  method: str | None = None, joint_states_topic: str | None = None,
                  truth_topic: str = DEFAULT_TRUTH_TOPIC, skip: float = DEFAULT_SKIP,
-                 progress: Progress | None = None, setup: tuple[Any, Any] | None = None
-                 ) -> Evaluation:
+                 progress: Progress | None = None, setup: tuple[Any, Any] | None = None,
+                 calibration_bag: Path | None = None) -> Evaluation:
     """Run the estimator over a bag as the node would and score it against the truth topic.
 
     `setup` = (RobotModel, EstimatorConfig) replaces the URDF/params options (used by the
-    paper reproduction, which tunes configurations in code).
+    paper reproduction, which tunes configurations in code). `calibration_bag`: a bag of free
+    motion (no contact, no force) run first with the estimator's `calibrating` flag on, as a
+    user would before contact with the node's `calibrating` parameter; what it learns is kept.
     """
     from ssarm_force_estimator.estimation import make_estimator
 
@@ -277,6 +282,8 @@ def evaluate_bag(bag: Path, *, urdf: Path | None = None, base_link: str | None =
         estimator = make_estimator(model, config)
     except ValueError as exc:
         raise UsageError(f'estimator: {one_line(exc)}') from None
+    if calibration_bag is not None:
+        calibrate(estimator, calibration_bag, topic, model.joint_names, progress)
     count = len(stamps_s)
     estimate = np.empty((count, 6))
     for start in range(0, count, CHUNK):
@@ -319,6 +326,24 @@ def evaluate_bag(bag: Path, *, urdf: Path | None = None, base_link: str | None =
                       scored=scored, bag_times_ns=np.asarray(times, dtype=np.int64),
                       stamps_ns=stamps_ns, frame_id=model.base_link,
                       output_topic=config.output_topic)
+
+
+def calibrate(estimator: Any, bag: Path, topic: str, joint_names: tuple[str, ...],
+              progress: Progress) -> None:
+    """Run `estimator` over the JointStates of a free-motion bag with calibration on."""
+    raws, _, _ = read_bag(bag, topic, None, progress)
+    states = decode_joint_states(raws, joint_names)
+    if states.effort.shape[1] == 0 or states.velocity.shape[1] == 0:
+        raise BagError(f'calibration bag {bag}: the JointStates on {topic} need velocities and '
+                       'efforts')
+    estimator.set_calibrating(True)
+    stamps_s = states.stamps * 1e-9
+    for start in range(0, len(stamps_s), CHUNK):
+        stop = min(start + CHUNK, len(stamps_s))
+        estimator.update_batch(stamps_s[start:stop], states.position[start:stop],
+                               states.velocity[start:stop], states.effort[start:stop])
+        progress.show('calibrating', stop, len(stamps_s))
+    estimator.set_calibrating(False)
 
 
 def format_table(metrics: dict[str, Any]) -> str:
@@ -467,7 +492,7 @@ def main(args: list[str] | None = None) -> int:
             ns.bag, urdf=ns.urdf, base_link=ns.base_link, tip_link=ns.tip_link,
             params_file=ns.params_file, method=ns.method,
             joint_states_topic=ns.joint_states_topic, truth_topic=ns.truth_topic,
-            skip=ns.skip, progress=progress)
+            skip=ns.skip, progress=progress, calibration_bag=ns.calibration_bag)
         if ns.output is not None:
             count = write_output_bag(ns.bag, ns.output, evaluation)
             print(f'ssarm_evaluate: wrote {ns.output} with {count} estimates on '

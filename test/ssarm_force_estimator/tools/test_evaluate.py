@@ -284,3 +284,31 @@ def _wrench_bytes(k: int, frame: str) -> bytes:
     wrench = np.zeros((1, 6))
     wrench[0, 0], wrench[0, 5] = k, -k
     return encode_wrenches(np.array([k * 10**9]), wrench, frame)[0]
+
+
+def test_calibration_bag_learns_the_model_error_first(tmp_path, capsys):
+    # The "real" robot has a joint bias and viscous friction the nominal URDF does not know.
+    error = np.array([0.0, 0.4, -0.3, 0.1])
+    viscous = np.array([0.5, 0.8, 0.6, 0.3])
+    loaded, free = model_data(duration=3.0), model_data(duration=6.0)
+    free['effort'] = free['effort'] + np.einsum('kij,ki->kj', RobotModel.from_urdf(
+        default_urdf_path(), 'base_link', 'tool0').jacobian(free['q']), free['wrench'])
+    free['wrench'] = np.zeros_like(free['wrench'])
+    for data in (loaded, free):
+        data['effort'] = data['effort'] + error + viscous * data['qd']
+    bag = write(tmp_path / 'loaded', loaded, force=True)
+    free_bag = write(tmp_path / 'free', free, force=True)
+    plain = run_json(capsys, str(bag))
+    calibrated = run_json(capsys, str(bag), '--calibration-bag', str(free_bag))
+    assert calibrated['rmse_n'] < 0.5 * plain['rmse_n']
+    # Same numbers as the API: calibrate on the free samples, then estimate.
+    model = RobotModel.from_urdf(default_urdf_path(), 'base_link', 'tool0')
+    estimator = make_estimator(model, EstimatorConfig())
+    estimator.set_calibrating(True)
+    estimator.update_batch(free['stamps_ns'] * 1e-9, free['q'], free['qd'], free['effort'])
+    estimator.set_calibrating(False)
+    estimate = estimator.update_batch(loaded['stamps_ns'] * 1e-9, loaded['q'], loaded['qd'],
+                                      loaded['effort'])
+    keep = (loaded['stamps_ns'] - loaded['stamps_ns'][0]) * 1e-9 >= 0.3
+    rmse = np.sqrt(np.mean(np.sum((estimate[keep, :3] - loaded['wrench'][keep, :3])**2, axis=1)))
+    assert calibrated['rmse_n'] == pytest.approx(rmse, rel=1e-9)

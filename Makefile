@@ -15,7 +15,7 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	touch $(STAMP)
 
 demo: setup
-	$(VENV)/bin/ssarm_model
+	$(PY) -m ssarm_force_estimator.tools.wiping_demo
 
 test: setup lint
 	$(PY) -m pytest -q

@@ -1,0 +1,85 @@
+# Parameters of the ssarm_impedance node (ROS 2 params file):
+#   ssarm_impedance --ros-args --params-file config/impedance.yaml [-p feedback:=ft_sensor]
+# Names, meanings and the validation rules: ssarm_impedance/config.py and docs/impedance.md.
+# Every double is written with a decimal point (ROS parameters are typed). The table, wiping line
+# and start pose match the `wiping` scenario of config/sim.yaml (table top at z = 0).
+ssarm_impedance:
+  ros__parameters:
+    # --- wiring (read-only) -----------------------------------------------------------------
+    feedback: estimated          # estimated (/estimated_wrench) | ft_sensor | none
+    mode: admittance             # admittance (default) | paper (eq. 41 as printed)
+    urdf_path: ''                # empty: config/ssarm3.urdf
+    base_link: base_link
+    tip_link: tool0
+    autostart: true              # start the task on the first JointState (else call ~/start)
+
+    # --- force task -------------------------------------------------------------------------
+    control_period: 0.001        # s, nominal; the laws integrate the real stamp differences
+    desired_force: 2.0           # N, F_d normal to the table (the paper's 2 N)
+    desired_force_rate: 20.0     # N/s, ramp of the force reference (bumpless F_d changes)
+    contact_threshold: 0.8       # N, contact is declared above this while approaching
+    contact_debounce: 3          # samples above the threshold in a row
+    max_force: 15.0              # N, beyond it: retract along the normal and stop with an error
+    watchdog_timeout: 0.02       # s of sim time without a fresh wrench before holding position
+    wrench_wait_timeout: 0.05    # s of wall time a JointState waits for its wrench
+
+    # --- environment as the controller knows it ---------------------------------------------
+    table:
+      height: 0.0            # m, x_e of eq. 41 (also the position-only target with feedback none)
+      stiffness: 5000.0      # N/m, k_e of eqs. 40-41; upper bound used by the gain check
+
+    # --- motion -----------------------------------------------------------------------------
+    tare:                      # re-zero the force estimate just above the table
+      height: 0.005            # m above table.height where the approach pauses (0: no pause)
+      duration: 0.2            # s of pause (the estimator tares over its tare_duration)
+      service: /ssarm_estimator/tare  # std_srvs/Trigger; empty: no call
+    move:
+      velocity_scale: 0.25    # joint move to the start: fraction of the URDF velocity limits
+    approach:
+      height: 0.03        # m above the table where the descent starts
+      speed: 0.02         # m/s descent down to the tare pause
+      search_speed: 0.01  # m/s descent after the tare pause, until contact
+      max_depth: 0.02     # m below table.height: give up (error) without contact
+    wipe:
+      start: [0.45, -0.1]     # m (x, y) in base_link
+      end: [0.45, 0.1]        # m
+      speed: 0.05             # m/s along the line
+      acceleration: 0.25      # m/s^2 at each end of a stroke (also approach/lift ramps)
+      strokes: 2              # start->end is one stroke, end->start the next
+      settle_time: 0.5        # s in contact before the first stroke
+    lift:
+      height: 0.05            # m above the table after lift-off
+      speed: 0.05             # m/s
+    retract:
+      distance: 0.05       # m along the normal after an over-force
+      speed: 0.05          # m/s
+
+    # --- admittance along the normal: M x'' + B x' + K x = F_n - F_d + u_i, u_i' = K_i (F_n - F_d)
+    admittance:
+      mass: 1.0         # kg
+      damping: 400.0    # N s/m
+      stiffness: 100.0  # N/m
+      integral_gain: 5.0  # 1/s
+      max_offset: 0.03  # m
+    # What the gain check assumes of the inner loop (the sim's servo: ~60 rad/s, damping ~0.9).
+    inner_loop:
+      natural_frequency: 60.0  # rad/s
+      damping_ratio: 0.9
+      delay: 10         # samples of force feedback delay (the estimator filter: ~8 ms)
+
+    # --- inverse kinematics (damped least squares + null-space task) -------------------------
+    ik:
+      damping: 0.02             # m, largest DLS damping (ramps in near singularities)
+      nullspace_gain: 0.2
+      orientation_weight: 1.0   # keep the tool pointing down
+      rest_weight: 0.05         # stay near the rest pose
+      rest_pose: [0.0, 0.0, -1.2, -1.9]  # rad
+      limit_margin: 0.05        # rad kept from every joint limit
+      max_iterations: 1         # per control cycle (warm-started from the last command)
+
+    # --- safety -----------------------------------------------------------------------------
+    workspace:
+      min: [0.1, -0.5, -0.05]   # m, box the tool target is clipped into
+      max: [0.8, 0.5, 0.7]
+    max_cartesian_step: 0.0005   # m per cycle (0.5 m/s at 1 kHz)
+    max_joint_velocity_scale: 0.5  # joint step per cycle <= scale x velocity limit x period

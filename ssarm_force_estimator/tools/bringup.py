@@ -1,0 +1,291 @@
+"""ssarm_bringup: start ssarm_sim, ssarm_estimator and ssarm_impedance (there is no ros2 launch).
+
+By default each node is its own process (its console script, with its config file through
+`--ros-args --params-file`); `--in-process` puts all three on one executor in this process. The
+simulator runs the `wiping` scenario in lockstep as fast as the loop allows (real_time_factor 0),
+so a run takes as long as the computation, not the wall clock. Ctrl-C / SIGTERM stop every child
+(SIGINT, then SIGTERM, then SIGKILL, each by PID); the exit status is non-zero if a child dies on
+its own. `--duration` stops after that much sim time (watched on /clock).
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass, field
+import os
+from pathlib import Path
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from typing import Any
+
+from ssarm_force_estimator.resources import config_dir
+
+FEEDBACK = ('estimated', 'ft_sensor', 'none')
+STOP_GRACE = 5.0  # s a child gets after SIGINT (and again after SIGTERM)
+RECORD_TOPICS = ('/joint_states', '/ft_sensor/wrench', '/estimated_wrench', '/joint_commands',
+                 '/ssarm_impedance/desired_wrench', '/ssarm_impedance/state', '/clock')
+
+
+@dataclass
+class NodeSpec:
+    """One node of the graph: console script, params files and -p overrides."""
+
+    name: str
+    params_files: list[Path]
+    overrides: dict[str, Any] = field(default_factory=dict)
+
+    def ros_args(self) -> list[str]:
+        """Return the `--ros-args ...` part of its command line."""
+        args = ['--ros-args']
+        for path in self.params_files:
+            args += ['--params-file', str(path)]
+        for key, value in self.overrides.items():
+            args += ['-p', f'{key}:={_ros_value(value)}']
+        return args
+
+
+def _ros_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, list | tuple):
+        return '[' + ', '.join(_ros_value(v) for v in value) + ']'
+    return str(value)
+
+
+def graph(feedback: str = 'estimated', gui: bool = False,
+          sim_overrides: dict[str, Any] | None = None,
+          estimator_overrides: dict[str, Any] | None = None,
+          impedance_overrides: dict[str, Any] | None = None) -> list[NodeSpec]:
+    """Return the three nodes of the wiping task, in start order (the simulator last)."""
+    folder = config_dir()
+
+    def files(*names: str) -> list[Path]:
+        return [folder / name for name in names if (folder / name).is_file()]
+
+    sim = {'scenario': 'wiping', 'lockstep': True, 'real_time_factor': 0.0}
+    if gui:
+        sim['gui'] = True
+    return [
+        NodeSpec('ssarm_estimator', files('estimator.yaml'), dict(estimator_overrides or {})),
+        NodeSpec('ssarm_impedance', files('impedance.yaml'),
+                 {'feedback': feedback, **(impedance_overrides or {})}),
+        NodeSpec('ssarm_sim', files('sim.yaml'), {**sim, **(sim_overrides or {})}),
+    ]
+
+
+def executable(name: str) -> list[str]:
+    """Return the command that runs console script `name` (next to this Python, else PATH)."""
+    here = Path(sys.executable).parent
+    found = shutil.which(name, path=f'{here}{os.pathsep}{os.environ.get("PATH", "")}')
+    if found is None:
+        raise FileNotFoundError(f'console script {name!r} not found next to {sys.executable} '
+                                'nor on PATH (is the package installed?)')
+    return [found]
+
+
+def node_class(name: str) -> type:
+    """Return the Node subclass behind console script `name`."""
+    if name == 'ssarm_sim':
+        from ssarm_sim.node import SimNode
+        return SimNode
+    if name == 'ssarm_estimator':
+        from ssarm_force_estimator.estimator_node import EstimatorNode
+        return EstimatorNode
+    if name == 'ssarm_impedance':
+        from ssarm_impedance.node import ImpedanceNode
+        return ImpedanceNode
+    raise ValueError(f'unknown node {name!r}')
+
+
+def make_nodes(specs: list[NodeSpec], context: Any) -> list[Any]:
+    """Construct the nodes of `specs` in this process (for one executor), in order."""
+    from rclpy.parameter import Parameter
+
+    nodes = []
+    try:
+        for spec in specs:
+            cli = ['--ros-args'] + [a for path in spec.params_files
+                                    for a in ('--params-file', str(path))]
+            overrides = [Parameter(k, value=[float(x) for x in v] if isinstance(v, list) else v)
+                         for k, v in spec.overrides.items()]
+            nodes.append(node_class(spec.name)(context=context, cli_args=cli,
+                                               parameter_overrides=overrides))
+    except BaseException:
+        for node in nodes:
+            node.destroy_node()
+        raise
+    return nodes
+
+
+def make_executor(context: Any) -> Any:
+    """Return the fastest executor available: rclpy's EventsExecutor, else single-threaded."""
+    try:
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    except ImportError:  # pragma: no cover - older rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        return SingleThreadedExecutor(context=context)
+
+
+class Watch:
+    """Sim time (/clock) and task phase (/ssarm_impedance/state) seen by a small node."""
+
+    def __init__(self, context: Any) -> None:
+        from rclpy.node import Node
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from rosgraph_msgs.msg import Clock
+        from std_msgs.msg import String
+
+        self.node = Node('ssarm_bringup', context=context)
+        self.sim_time: float | None = None
+        self.phase = ''
+        self.node.create_subscription(Clock, '/clock', self._on_clock, 10)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.node.create_subscription(String, '/ssarm_impedance/state', self._on_state, latched)
+
+    def _on_clock(self, msg: Any) -> None:
+        self.sim_time = msg.clock.sec + 1e-9 * msg.clock.nanosec
+
+    def _on_state(self, msg: Any) -> None:
+        if msg.data != self.phase:
+            self.phase = msg.data
+            print(f'ssarm_bringup: task phase {self.phase}', flush=True)
+
+
+def stop_process(process: subprocess.Popen, name: str) -> int:
+    """Stop one child by PID: SIGINT, then SIGTERM, then SIGKILL; return its exit code."""
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        if process.poll() is not None:
+            break
+        try:
+            os.kill(process.pid, sig)
+        except ProcessLookupError:
+            break
+        try:
+            process.wait(timeout=STOP_GRACE)
+        except subprocess.TimeoutExpired:
+            print(f'ssarm_bringup: {name} (pid {process.pid}) ignored {signal.Signals(sig).name}',
+                  file=sys.stderr, flush=True)
+    return process.wait()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the argument parser of ssarm_bringup."""
+    parser = argparse.ArgumentParser(prog='ssarm_bringup', description=__doc__.split('\n')[0])
+    parser.add_argument('--feedback', choices=FEEDBACK, default='estimated',
+                        help='force feedback of the impedance controller (default estimated)')
+    parser.add_argument('--duration', type=float, default=None, metavar='SIM_SECONDS',
+                        help='stop after this much sim time (default: run until Ctrl-C)')
+    parser.add_argument('--until-done', action='store_true',
+                        help='stop once the wiping task reports done or error')
+    parser.add_argument('--record', type=Path, default=None, metavar='BAG',
+                        help='record the run with ssarm_record into this bag folder')
+    parser.add_argument('--in-process', action='store_true',
+                        help='run the three nodes on one executor in this process')
+    parser.add_argument('--gui', action='store_true', help='open the PyBullet viewer')
+    return parser
+
+
+class _Stop:
+    def __init__(self) -> None:
+        self.signal: int | None = None
+
+    def __call__(self, signum: int, frame: Any) -> None:
+        self.signal = signum
+
+
+def _wait_for_subscribers(executor: Any, watch: Watch, topic: str, count: int, stop: _Stop,
+                          children: list[tuple[str, subprocess.Popen]],
+                          timeout: float = 20.0) -> None:
+    """Spin until `count` subscribers of `topic` exist (or timeout, a signal, a dead child)."""
+    start = time.monotonic()
+    while watch.node.count_subscribers(topic) < count and stop.signal is None and \
+            time.monotonic() - start < timeout and \
+            all(process.poll() is None for _, process in children):
+        executor.spin_once(timeout_sec=0.05)
+
+
+def _finished(watch: Watch, ns: argparse.Namespace) -> str:
+    if ns.duration is not None and watch.sim_time is not None and watch.sim_time >= ns.duration:
+        return f'{watch.sim_time:.3f} s of sim time reached'
+    if ns.until_done and watch.phase in ('done', 'error'):
+        return f'task {watch.phase}'
+    return ''
+
+
+def main(args: list[str] | None = None) -> int:
+    """Start the graph, wait for the end (duration, Ctrl-C, a dead child), stop everything."""
+    import rclpy
+    from rclpy.exceptions import ParameterException
+    from rclpy.signals import SignalHandlerOptions
+
+    ns = build_parser().parse_args(sys.argv[1:] if args is None else args)
+    if ns.duration is not None and ns.duration <= 0.0:
+        print('ssarm_bringup: --duration must be positive', file=sys.stderr)
+        return 2
+    specs = graph(ns.feedback, ns.gui)
+    stop = _Stop()
+    previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    children: list[tuple[str, subprocess.Popen]] = []
+    context = rclpy.context.Context()
+    rclpy.init(args=['ssarm_bringup'], context=context,
+               signal_handler_options=SignalHandlerOptions.NO)
+    status = 0
+    nodes: list[Any] = []
+    try:
+        if ns.record is not None:
+            command = [*executable('ssarm_record'), '-o', str(ns.record), *RECORD_TOPICS]
+            children.append(('ssarm_record', subprocess.Popen(command, start_new_session=True)))
+            time.sleep(1.0)  # let the recorder come up before the first message
+        watch = Watch(context)
+        executor = make_executor(context)
+        executor.add_node(watch.node)
+        if ns.in_process:
+            nodes = make_nodes(specs, context)
+            for node in nodes:
+                executor.add_node(node)
+        else:
+            for index, spec in enumerate(specs):
+                if spec.name == 'ssarm_sim':
+                    # Lockstep: let the listeners be discovered before the first step.
+                    _wait_for_subscribers(executor, watch, '/joint_states', index, stop,
+                                          children)
+                command = [*executable(spec.name), *spec.ros_args()]
+                print(f'ssarm_bringup: starting {" ".join(command)}', flush=True)
+                children.append((spec.name, subprocess.Popen(command, start_new_session=True)))
+        reason = ''
+        while not reason:
+            executor.spin_once(timeout_sec=0.05)
+            if stop.signal is not None:
+                reason = f'{signal.Signals(stop.signal).name} received'
+            reason = reason or _finished(watch, ns)
+            for name, process in children:
+                if process.poll() is not None:
+                    reason = f'{name} (pid {process.pid}) exited with {process.returncode}'
+                    status = 1
+                    break
+        print(f'ssarm_bringup: stopping ({reason})', flush=True)
+    except (ValueError, FileNotFoundError, ImportError, ParameterException) as error:
+        print(f'ssarm_bringup: {error}', file=sys.stderr, flush=True)
+        status = 2
+    finally:
+        for node in nodes:
+            node.destroy_node()
+        # Stop in reverse order: the simulator first, the recorder last (it flushes the bag).
+        for name, process in reversed(children):
+            code = stop_process(process, name)
+            if code not in (0, -signal.SIGINT, 130) and status == 0 and stop.signal is None:
+                print(f'ssarm_bringup: {name} exited with {code}', file=sys.stderr)
+                status = 1
+        rclpy.try_shutdown(context=context)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return status
+
+
+if __name__ == '__main__':
+    sys.exit(main())

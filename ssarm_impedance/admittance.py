@@ -1,0 +1,187 @@
+"""Outer force loop of the position-based impedance controller: admittance law and eq. 41.
+
+Everything here is one-dimensional, along the contact normal n (pointing out of the surface, +z
+for a table). F_n is the normal force the environment exerts on the tool (pressing on a table
+gives F_n > 0); the output is an offset x of the desired tool position along n.
+
+Default law (admittance with integral action)::
+
+    M x'' + B x' + K x = (F_n - F_d) + u_i,    u_i' = K_i (F_n - F_d)
+
+Pressing too hard (F_n > F_d) moves the desired position out of the surface. The integral force
+u_i removes the steady-state force error that K (and any unmodelled servo compliance) would
+otherwise leave. The law is discretised at the control period with semi-implicit Euler; the
+gains are accepted only if that discrete update, closed around a contact of stiffness k_e, a
+model of the inner position loop and the feedback delay, is stable (:func:`validate_gains`).
+
+Paper law (eq. 41): x_d = x_e + (F_d - F_ext) / k_e, a pure stiffness inversion without memory.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+
+#: Largest spectral radius of the discrete closed loop that :func:`validate_gains` accepts.
+STABILITY_MARGIN = 0.9995
+
+
+@dataclass(frozen=True)
+class AdmittanceGains:
+    """Gains of the normal-direction admittance (SI units)."""
+
+    mass: float = 1.0              # M_d [kg]
+    damping: float = 400.0         # B_d [N s/m]
+    stiffness: float = 100.0       # K_d [N/m]
+    integral_gain: float = 5.0     # K_i [1/s]: u_i' = K_i (F_n - F_d)
+    max_offset: float = 0.03       # |x| limit [m]; the integral stops winding up at the limit
+
+
+@dataclass(frozen=True)
+class InnerLoop:
+    """What the stability check assumes of the loop around the admittance.
+
+    The joint servo, seen from the tool along the normal, as a second-order lag (natural
+    frequency, damping ratio), and the delay of the force feedback in samples (one for the
+    sample-and-hold, more for a filtering estimator).
+    """
+
+    natural_frequency: float = 60.0   # [rad/s]
+    damping_ratio: float = 0.9
+    delay: int = 1                    # [samples]
+
+
+def closed_loop_matrix(gains: AdmittanceGains, dt: float, environment_stiffness: float,
+                       inner: InnerLoop | None = None) -> np.ndarray:
+    """Return the discrete closed-loop transition matrix of the force loop at period dt.
+
+    States: integral force u_i (only when K_i > 0), offset x and rate v of the admittance; tool
+    position z and rate w of the servo tracking x (semi-implicit Euler, like the admittance);
+    `delay` samples of measured force. The contact is a spring of stiffness k_e, so the force
+    error is -k_e z plus constants, which do not affect stability.
+    """
+    inner = inner or InnerLoop()
+    m, b, k, ki = gains.mass, gains.damping, gains.stiffness, gains.integral_gain
+    ke, wn, zeta, delay = (environment_stiffness, inner.natural_frequency, inner.damping_ratio,
+                           inner.delay)
+    n = 5 + delay
+    unit = np.eye(n)
+    iu, ix, iv, iz, iw = range(5)
+    error = -ke * unit[iz] if delay == 0 else unit[5 + delay - 1]
+    a = np.zeros((n, n))
+    a[iu] = unit[iu] + ki * dt * error
+    accel = (error + a[iu] - b * unit[iv] - k * unit[ix]) / m
+    a[iv] = unit[iv] + dt * accel
+    a[ix] = unit[ix] + dt * a[iv]
+    a[iw] = unit[iw] + dt * (wn * wn * (a[ix] - unit[iz]) - 2.0 * zeta * wn * unit[iw])
+    a[iz] = unit[iz] + dt * a[iw]
+    if delay > 0:
+        a[5] = -ke * unit[iz]
+        for d in range(1, delay):
+            a[5 + d] = unit[5 + d - 1]
+    if ki == 0.0:  # u_i is then a constant, not a mode of the loop
+        a = a[1:, 1:]
+    return a
+
+
+def spectral_radius(gains: AdmittanceGains, dt: float, environment_stiffness: float,
+                    inner: InnerLoop | None = None) -> float:
+    """Return the largest eigenvalue magnitude of :func:`closed_loop_matrix`."""
+    matrix = closed_loop_matrix(gains, dt, environment_stiffness, inner)
+    return float(np.max(np.abs(np.linalg.eigvals(matrix))))
+
+
+def validate_gains(gains: AdmittanceGains, dt: float, environment_stiffness: float,
+                   inner: InnerLoop | None = None) -> list[str]:
+    """Return the reasons why the gains are unusable at period dt (empty list: accepted)."""
+    inner = inner or InnerLoop()
+    reasons = []
+    values = {'mass': gains.mass, 'damping': gains.damping, 'stiffness': gains.stiffness,
+              'integral_gain': gains.integral_gain, 'max_offset': gains.max_offset,
+              'control_period': dt, 'environment_stiffness': environment_stiffness,
+              'inner_loop.natural_frequency': inner.natural_frequency,
+              'inner_loop.damping_ratio': inner.damping_ratio}
+    for name, value in values.items():
+        if not math.isfinite(value):
+            reasons.append(f'{name} must be finite, got {value}')
+    if reasons:
+        return reasons
+    for name in ('mass', 'damping', 'max_offset', 'control_period', 'environment_stiffness',
+                 'inner_loop.natural_frequency', 'inner_loop.damping_ratio'):
+        if values[name] <= 0.0:
+            reasons.append(f'{name} must be > 0, got {values[name]}')
+    for name in ('stiffness', 'integral_gain'):
+        if values[name] < 0.0:
+            reasons.append(f'{name} must be >= 0, got {values[name]}')
+    if not 0 <= inner.delay <= 200:
+        reasons.append(f'inner_loop.delay must be within [0, 200] samples, got {inner.delay}')
+    if reasons:
+        return reasons
+    rho = spectral_radius(gains, dt, environment_stiffness, inner)
+    if not rho < STABILITY_MARGIN:
+        reasons.append(
+            f'unstable at dt={dt:g} s against a contact of {environment_stiffness:g} N/m '
+            f'behind a {inner.natural_frequency:g} rad/s servo and {inner.delay} samples of '
+            f'delay: spectral radius {rho:.4f} >= {STABILITY_MARGIN}; increase damping, or '
+            'lower integral_gain')
+    return reasons
+
+
+def damping_ratio(gains: AdmittanceGains, environment_stiffness: float) -> float:
+    """Damping ratio of the mass-spring-damper formed with the contact (integral ignored)."""
+    return gains.damping / (2.0 * math.sqrt(gains.mass * (gains.stiffness
+                                                          + environment_stiffness)))
+
+
+class Admittance:
+    """Discrete admittance along the contact normal with integral action and bumpless retuning."""
+
+    def __init__(self, gains: AdmittanceGains) -> None:
+        self.gains = gains
+        self.x = 0.0      # offset along the normal [m]
+        self.v = 0.0      # its rate [m/s]
+        self.u_i = 0.0    # integral force [N]
+
+    def reset(self, x: float = 0.0, v: float = 0.0, integral_force: float = 0.0) -> None:
+        """Restart from offset x, rate v and integral force (bumpless start: pass the motion)."""
+        self.x, self.v, self.u_i = float(x), float(v), float(integral_force)
+
+    def set_gains(self, gains: AdmittanceGains) -> None:
+        """Switch gains without a jump in the commanded offset or its equilibrium.
+
+        x and v are states, so they are continuous anyway. What jumps when K changes is the
+        spring force K x, which moves the equilibrium (the sudden motions users of
+        ros2_controllers' admittance_controller report). The integral force absorbs the change:
+        u_i + (K_new - K_old) x keeps u_i - K x, hence the net static force, unchanged.
+        """
+        self.u_i += (gains.stiffness - self.gains.stiffness) * self.x
+        self.gains = gains
+        self.x = float(np.clip(self.x, -gains.max_offset, gains.max_offset))
+
+    def update(self, force_error: float, dt: float) -> float:
+        """Advance one period with force_error = F_n - F_d [N]; return the new offset x [m]."""
+        g = self.gains
+        at_limit = (self.x >= g.max_offset and force_error > 0.0) or \
+                   (self.x <= -g.max_offset and force_error < 0.0)
+        if not at_limit:  # conditional integration: no wind-up against the offset limit
+            self.u_i += g.integral_gain * force_error * dt
+        accel = (force_error + self.u_i - g.damping * self.v - g.stiffness * self.x) / g.mass
+        self.v += accel * dt
+        self.x += self.v * dt
+        if abs(self.x) > g.max_offset:
+            self.x = math.copysign(g.max_offset, self.x)
+            self.v = 0.0
+        return self.x
+
+
+def paper_offset(force: float, desired_force: float, environment_stiffness: float) -> float:
+    """Eq. 41 as printed, along the outward normal: x_d - x_e = -(F_d - F_ext) / k_e.
+
+    Eq. 41 measures x into the environment (F_ext = k_e (x - x_e), eq. 40); along the outward
+    normal the sign flips. Note that x_d = x_e at F_ext = F_d: with an ideal inner loop the fixed
+    point is F_ext = F_d / 2 and the discrete loop gain is -1 (see docs/impedance.md).
+    """
+    return -(desired_force - force) / environment_stiffness
+

@@ -1,0 +1,360 @@
+"""Parameters of the impedance controller: names, defaults, descriptions and validation.
+
+One flat table serves the ROS node (parameter names, descriptors, config/impedance.yaml) and the
+ROS-free core (:class:`ImpedanceConfig`): a parameter `a.b` is the field `a_b` of the config.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from ssarm_impedance.admittance import AdmittanceGains, InnerLoop, damping_ratio, validate_gains
+from ssarm_impedance.ik import IkConfig
+
+FEEDBACK_SOURCES = ('estimated', 'ft_sensor', 'none')
+MODES = ('admittance', 'paper')
+
+
+@dataclass(frozen=True)
+class Param:
+    """One parameter: default value, description, whether it may change while running."""
+
+    default: Any
+    description: str
+    read_only: bool = False
+    bounds: tuple[float, float] | None = None  # inclusive range for the ROS descriptor
+
+
+PARAMS: dict[str, Param] = {
+    'feedback': Param('estimated', 'force feedback: estimated (/estimated_wrench), ft_sensor '
+                      '(/ft_sensor/wrench) or none (position control only)', True),
+    'mode': Param('admittance', 'outer force law: admittance (M x" + B x\' + K x = F - F_d '
+                  'with integral action) or paper (eq. 41, x_d = x_e + (F_d - F)/k_e)', True),
+    'urdf_path': Param('', 'URDF of the arm; empty = config/ssarm3.urdf', True),
+    'base_link': Param('base_link', 'base link of the chain (frame of the wrenches)', True),
+    'tip_link': Param('tool0', 'tool link whose position is controlled', True),
+    'control_period': Param(0.001, 'nominal control period [s], used to validate the gains',
+                            bounds=(0.0001, 0.1)),
+    'autostart': Param(True, 'start the wiping task on the first JointState', True),
+    'desired_force': Param(2.0, 'desired normal contact force F_d [N]', bounds=(0.01, 200.0)),
+    'desired_force_rate': Param(20.0, 'largest rate of change of the force reference [N/s]',
+                                bounds=(0.01, 10000.0)),
+    'contact_threshold': Param(0.8, 'normal force that signals contact while approaching [N]',
+                               bounds=(0.01, 200.0)),
+    'contact_debounce': Param(3, 'consecutive samples above the threshold to declare contact',
+                              bounds=(1, 1000)),
+    'max_force': Param(15.0, 'normal force beyond which the arm retracts and stops [N]',
+                       bounds=(0.01, 1000.0)),
+    'watchdog_timeout': Param(0.02, 'largest age of the wrench (sim time) before holding [s]',
+                              bounds=(0.0001, 10.0)),
+    'wrench_wait_timeout': Param(0.05, 'wall time a JointState waits for its wrench before it '
+                                 'is answered with the last one [s]', bounds=(0.0001, 10.0)),
+    'table.height': Param(0.0, 'nominal height x_e of the table surface in base_link [m]'),
+    'table.stiffness': Param(5000.0, 'nominal (upper bound of the) contact stiffness k_e [N/m]',
+                             bounds=(1.0, 1000000000.0)),
+    'approach.height': Param(0.03, 'height above the table where the approach starts [m]'),
+    'approach.speed': Param(0.02, 'descent speed while searching for contact [m/s]'),
+    'approach.search_speed': Param(0.01, 'descent speed after the tare pause, until contact '
+                                   '[m/s]'),
+    'approach.max_depth': Param(0.02, 'depth below table.height at which the search gives up '
+                                '[m]'),
+    'tare.height': Param(0.005, 'height above table.height where the approach pauses to '
+                         're-zero the force estimate (0: no pause) [m]'),
+    'tare.duration': Param(0.2, 'length of that pause [s]'),
+    'tare.service': Param('/ssarm_estimator/tare', 'std_srvs/Trigger called at the pause '
+                          '(the estimator\'s tare; empty: none)', True),
+    'move.velocity_scale': Param(0.25, 'joint-space move to the start: fraction of the joint '
+                                 'velocity limits'),
+    'wipe.start': Param([0.45, -0.1], 'start point (x, y) of the wiping line [m]'),
+    'wipe.end': Param([0.45, 0.1], 'end point (x, y) of the wiping line [m]'),
+    'wipe.speed': Param(0.05, 'wiping speed along the line [m/s]'),
+    'wipe.acceleration': Param(0.25, 'acceleration at the ends of each stroke [m/s^2]'),
+    'wipe.strokes': Param(2, 'number of strokes (start->end counts one, end->start another)',
+                          bounds=(1, 1000)),
+    'wipe.settle_time': Param(0.5, 'time in contact before the first stroke [s]'),
+    'lift.height': Param(0.05, 'height above the table after lift-off [m]'),
+    'lift.speed': Param(0.05, 'lift-off speed [m/s]'),
+    'retract.distance': Param(0.05, 'retreat along the normal after an over-force [m]'),
+    'retract.speed': Param(0.05, 'retreat speed after an over-force [m/s]'),
+    'admittance.mass': Param(AdmittanceGains.mass, 'admittance mass M_d [kg]'),
+    'admittance.damping': Param(AdmittanceGains.damping, 'admittance damping B_d [N s/m]'),
+    'admittance.stiffness': Param(AdmittanceGains.stiffness, 'admittance stiffness K_d [N/m]'),
+    'admittance.integral_gain': Param(AdmittanceGains.integral_gain,
+                                      'integral gain K_i [1/s] of the force error'),
+    'admittance.max_offset': Param(AdmittanceGains.max_offset,
+                                   'largest admittance offset along the normal [m]'),
+    'inner_loop.natural_frequency': Param(InnerLoop.natural_frequency,
+                                          'servo bandwidth assumed by the gain check [rad/s]'),
+    'inner_loop.damping_ratio': Param(InnerLoop.damping_ratio,
+                                      'servo damping ratio assumed by the gain check'),
+    'inner_loop.delay': Param(InnerLoop.delay, 'force feedback delay assumed by the gain '
+                              'check [samples]', bounds=(0, 200)),
+    'ik.damping': Param(IkConfig.damping, 'largest DLS damping near singularities [m]'),
+    'ik.nullspace_gain': Param(IkConfig.nullspace_gain, 'gain of the null-space task'),
+    'ik.orientation_weight': Param(IkConfig.orientation_weight,
+                                   'null-space weight of keeping the tool pointing down'),
+    'ik.rest_weight': Param(IkConfig.rest_weight, 'null-space weight of the rest pose'),
+    'ik.rest_pose': Param([0.0, 0.0, -1.2, -1.9], 'rest pose of the null-space task [rad]'),
+    'ik.limit_margin': Param(IkConfig.limit_margin, 'distance kept from joint limits [rad]'),
+    'ik.max_iterations': Param(1, 'DLS iterations per control cycle', bounds=(1, 50)),
+    'workspace.min': Param([0.1, -0.5, -0.05], 'lower corner of the allowed tool box [m]'),
+    'workspace.max': Param([0.8, 0.5, 0.7], 'upper corner of the allowed tool box [m]'),
+    'max_cartesian_step': Param(0.0005, 'largest change of the tool target per cycle [m]'),
+    'max_joint_velocity_scale': Param(0.5, 'largest joint command step per cycle, as a '
+                                      'fraction of velocity limit x control_period'),
+}
+
+
+def field_name(param: str) -> str:
+    """Return the ImpedanceConfig field of a parameter name (`a.b` -> `a_b`)."""
+    return param.replace('.', '_')
+
+
+def _to_field(value: Any) -> Any:
+    return tuple(float(v) for v in value) if isinstance(value, list | tuple) else value
+
+
+@dataclass(frozen=True)
+class ImpedanceConfig:
+    """All controller parameters (fields named after the ROS parameters, dots as underscores)."""
+
+    feedback: str = PARAMS['feedback'].default
+    mode: str = PARAMS['mode'].default
+    urdf_path: str = PARAMS['urdf_path'].default
+    base_link: str = PARAMS['base_link'].default
+    tip_link: str = PARAMS['tip_link'].default
+    control_period: float = PARAMS['control_period'].default
+    autostart: bool = PARAMS['autostart'].default
+    desired_force: float = PARAMS['desired_force'].default
+    desired_force_rate: float = PARAMS['desired_force_rate'].default
+    contact_threshold: float = PARAMS['contact_threshold'].default
+    contact_debounce: int = PARAMS['contact_debounce'].default
+    max_force: float = PARAMS['max_force'].default
+    watchdog_timeout: float = PARAMS['watchdog_timeout'].default
+    wrench_wait_timeout: float = PARAMS['wrench_wait_timeout'].default
+    table_height: float = PARAMS['table.height'].default
+    table_stiffness: float = PARAMS['table.stiffness'].default
+    approach_height: float = PARAMS['approach.height'].default
+    approach_speed: float = PARAMS['approach.speed'].default
+    approach_search_speed: float = PARAMS['approach.search_speed'].default
+    approach_max_depth: float = PARAMS['approach.max_depth'].default
+    tare_height: float = PARAMS['tare.height'].default
+    tare_duration: float = PARAMS['tare.duration'].default
+    tare_service: str = PARAMS['tare.service'].default
+    move_velocity_scale: float = PARAMS['move.velocity_scale'].default
+    wipe_start: tuple[float, ...] = tuple(PARAMS['wipe.start'].default)
+    wipe_end: tuple[float, ...] = tuple(PARAMS['wipe.end'].default)
+    wipe_speed: float = PARAMS['wipe.speed'].default
+    wipe_acceleration: float = PARAMS['wipe.acceleration'].default
+    wipe_strokes: int = PARAMS['wipe.strokes'].default
+    wipe_settle_time: float = PARAMS['wipe.settle_time'].default
+    lift_height: float = PARAMS['lift.height'].default
+    lift_speed: float = PARAMS['lift.speed'].default
+    retract_distance: float = PARAMS['retract.distance'].default
+    retract_speed: float = PARAMS['retract.speed'].default
+    admittance_mass: float = PARAMS['admittance.mass'].default
+    admittance_damping: float = PARAMS['admittance.damping'].default
+    admittance_stiffness: float = PARAMS['admittance.stiffness'].default
+    admittance_integral_gain: float = PARAMS['admittance.integral_gain'].default
+    admittance_max_offset: float = PARAMS['admittance.max_offset'].default
+    inner_loop_natural_frequency: float = PARAMS['inner_loop.natural_frequency'].default
+    inner_loop_damping_ratio: float = PARAMS['inner_loop.damping_ratio'].default
+    inner_loop_delay: int = PARAMS['inner_loop.delay'].default
+    ik_damping: float = PARAMS['ik.damping'].default
+    ik_nullspace_gain: float = PARAMS['ik.nullspace_gain'].default
+    ik_orientation_weight: float = PARAMS['ik.orientation_weight'].default
+    ik_rest_weight: float = PARAMS['ik.rest_weight'].default
+    ik_rest_pose: tuple[float, ...] = tuple(PARAMS['ik.rest_pose'].default)
+    ik_limit_margin: float = PARAMS['ik.limit_margin'].default
+    ik_max_iterations: int = PARAMS['ik.max_iterations'].default
+    workspace_min: tuple[float, ...] = tuple(PARAMS['workspace.min'].default)
+    workspace_max: tuple[float, ...] = tuple(PARAMS['workspace.max'].default)
+    max_cartesian_step: float = PARAMS['max_cartesian_step'].default
+    max_joint_velocity_scale: float = PARAMS['max_joint_velocity_scale'].default
+
+    @classmethod
+    def from_params(cls, params: dict[str, Any], base: ImpedanceConfig | None = None
+                    ) -> ImpedanceConfig:
+        """Build a config from ROS parameter names and values over `base` (unknown: error)."""
+        changes = {}
+        known = {f.name: f for f in fields(cls)}
+        for name, value in params.items():
+            key = field_name(name)
+            if key not in known:
+                raise ValueError(f'unknown impedance parameter {name!r}')
+            default = getattr(base or cls, key) if base else known[key].default
+            changes[key] = _coerce(name, value, default)
+        return replace(base or cls(), **changes)
+
+    @classmethod
+    def from_yaml(cls, path: str | Path, overrides: dict[str, Any] | None = None
+                  ) -> ImpedanceConfig:
+        """Read the `ssarm_impedance` (or `/**`) section of a ROS 2 params file."""
+        with Path(path).open() as stream:
+            data = yaml.safe_load(stream) or {}
+        merged: dict[str, Any] = {}
+        for key in ('/**', '**', 'ssarm_impedance', '/ssarm_impedance'):
+            section = data.get(key) if isinstance(data, dict) else None
+            if isinstance(section, dict):
+                merged.update(_flatten(section.get('ros__parameters') or {}))
+        merged.update(overrides or {})
+        return cls.from_params(merged)
+
+    def gains(self) -> AdmittanceGains:
+        """Return the admittance gains."""
+        return AdmittanceGains(mass=self.admittance_mass, damping=self.admittance_damping,
+                               stiffness=self.admittance_stiffness,
+                               integral_gain=self.admittance_integral_gain,
+                               max_offset=self.admittance_max_offset)
+
+    def inner_loop(self) -> InnerLoop:
+        """Return the inner-loop model of the gain check."""
+        return InnerLoop(natural_frequency=self.inner_loop_natural_frequency,
+                         damping_ratio=self.inner_loop_damping_ratio,
+                         delay=self.inner_loop_delay)
+
+    def ik(self) -> IkConfig:
+        """Return the IK tuning."""
+        return IkConfig(damping=self.ik_damping, nullspace_gain=self.ik_nullspace_gain,
+                        orientation_weight=self.ik_orientation_weight,
+                        rest_weight=self.ik_rest_weight, rest_pose=self.ik_rest_pose,
+                        limit_margin=self.ik_limit_margin, max_iterations=self.ik_max_iterations)
+
+    def effective_damping_ratio(self) -> float:
+        """Damping ratio of the admittance against the nominal contact (for logs and docs)."""
+        return damping_ratio(self.gains(), self.table_stiffness)
+
+
+def _flatten(tree: dict[str, Any], prefix: str = '') -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f'{prefix}{key}'
+        if isinstance(value, dict):
+            out.update(_flatten(value, f'{name}.'))
+        else:
+            out[name] = value
+    return out
+
+
+def _coerce(name: str, value: Any, default: Any) -> Any:
+    """Convert a parameter value to the type of the field's default, or raise ValueError."""
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ValueError(f'parameter {name!r} expects true or false, got {value!r}')
+        return value
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f'parameter {name!r} expects an integer, got {value!r}')
+        return int(value)
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f'parameter {name!r} expects a number, got {value!r}')
+        return float(value)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise ValueError(f'parameter {name!r} expects a string, got {value!r}')
+        return value
+    if isinstance(default, tuple):
+        if isinstance(value, str | bytes | dict | bool) or not hasattr(value, '__iter__'):
+            raise ValueError(f'parameter {name!r} expects a list of numbers, got {value!r}')
+        items = list(value)
+        if any(isinstance(v, bool) or not isinstance(v, int | float) for v in items):
+            raise ValueError(f'parameter {name!r} expects a list of numbers, got {value!r}')
+        return _to_field(items)
+    raise ValueError(f'parameter {name!r}: unsupported type')  # pragma: no cover
+
+
+def validate(config: ImpedanceConfig, n_joints: int | None = None,
+             joint_lower: np.ndarray | None = None,
+             joint_upper: np.ndarray | None = None) -> list[str]:
+    """Return every reason why config is unusable (empty list: accepted)."""
+    c = config
+    reasons: list[str] = []
+    if c.feedback not in FEEDBACK_SOURCES:
+        reasons.append(f'feedback must be one of {FEEDBACK_SOURCES}, got {c.feedback!r}')
+    if c.mode not in MODES:
+        reasons.append(f'mode must be one of {MODES}, got {c.mode!r}')
+    for f in fields(c):
+        value = getattr(c, f.name)
+        items = value if isinstance(value, tuple) else (value,)
+        if any(isinstance(v, float) and not math.isfinite(v) for v in items):
+            reasons.append(f'{_param(f.name)} must be finite, got {value}')
+    if reasons:
+        return reasons
+    positive = ('control_period', 'desired_force', 'desired_force_rate', 'contact_threshold',
+                'max_force', 'watchdog_timeout', 'wrench_wait_timeout', 'table_stiffness',
+                'approach_height', 'approach_speed', 'approach_search_speed',
+                'approach_max_depth', 'move_velocity_scale',
+                'wipe_speed', 'wipe_acceleration', 'lift_height', 'lift_speed',
+                'retract_distance', 'retract_speed', 'max_cartesian_step',
+                'max_joint_velocity_scale')
+    for key in positive:
+        if getattr(c, key) <= 0.0:
+            reasons.append(f'{_param(key)} must be > 0, got {getattr(c, key)}')
+    for key in ('wipe_settle_time', 'tare_height', 'tare_duration'):
+        if getattr(c, key) < 0.0:
+            reasons.append(f'{_param(key)} must be >= 0, got {getattr(c, key)}')
+    if c.tare_height >= c.approach_height:
+        reasons.append('tare.height must be below approach.height')
+    if c.contact_debounce < 1:
+        reasons.append(f'contact_debounce must be >= 1, got {c.contact_debounce}')
+    if c.wipe_strokes < 1:
+        reasons.append(f'wipe.strokes must be >= 1, got {c.wipe_strokes}')
+    if c.move_velocity_scale > 1.0 or c.max_joint_velocity_scale > 1.0:
+        reasons.append('move.velocity_scale and max_joint_velocity_scale must be <= 1')
+    if not c.contact_threshold < c.desired_force < c.max_force:
+        reasons.append('need contact_threshold < desired_force < max_force, got '
+                       f'{c.contact_threshold} / {c.desired_force} / {c.max_force}')
+    for key in ('wipe_start', 'wipe_end'):
+        if len(getattr(c, key)) != 2:
+            reasons.append(f'{_param(key)} needs 2 values (x, y), got {list(getattr(c, key))}')
+    for key in ('workspace_min', 'workspace_max'):
+        if len(getattr(c, key)) != 3:
+            reasons.append(f'{_param(key)} needs 3 values, got {list(getattr(c, key))}')
+    if not reasons:
+        lo, hi = np.array(c.workspace_min), np.array(c.workspace_max)
+        if np.any(lo >= hi):
+            reasons.append('workspace.min must be below workspace.max on every axis')
+        for key in ('wipe_start', 'wipe_end'):
+            point = np.array([*getattr(c, key), c.table_height])
+            if np.any(point < lo) or np.any(point > hi):
+                reasons.append(f'{_param(key)} on the table lies outside the workspace box')
+        top = c.table_height + max(c.approach_height, c.lift_height)
+        if top > hi[2] or c.table_height - c.approach_max_depth < lo[2]:
+            reasons.append('the approach and lift heights leave the workspace box')
+        if np.linalg.norm(np.subtract(c.wipe_end, c.wipe_start)) < 1e-3:
+            reasons.append('wipe.start and wipe.end must be at least 1 mm apart')
+    reasons += [f'admittance: {r}' for r in
+                validate_gains(c.gains(), c.control_period, c.table_stiffness,
+                                              c.inner_loop())]
+    if c.ik_max_iterations < 1:
+        reasons.append(f'ik.max_iterations must be >= 1, got {c.ik_max_iterations}')
+    for key in ('ik_damping',):
+        if getattr(c, key) <= 0.0:
+            reasons.append(f'{_param(key)} must be > 0')
+    for key in ('ik_nullspace_gain', 'ik_orientation_weight', 'ik_rest_weight',
+                'ik_limit_margin'):
+        if getattr(c, key) < 0.0:
+            reasons.append(f'{_param(key)} must be >= 0')
+    if n_joints is not None and c.ik_rest_pose:
+        rest = np.array(c.ik_rest_pose)
+        if rest.shape != (n_joints,):
+            reasons.append(f'ik.rest_pose needs {n_joints} values, got {list(c.ik_rest_pose)}')
+        elif joint_lower is not None and joint_upper is not None and \
+                (np.any(rest < joint_lower) or np.any(rest > joint_upper)):
+            reasons.append('ik.rest_pose lies outside the joint limits')
+    return reasons
+
+
+def _param(key: str) -> str:
+    """Return the parameter name of a config field (inverse of field_name)."""
+    for name in PARAMS:
+        if field_name(name) == key:
+            return name
+    return key

@@ -1,0 +1,458 @@
+"""Wiping-task impedance controller: phases, references, safety, force law and IK in one step().
+
+Position-based impedance control (the paper's Fig. 12): the outer loop here turns the normal
+force error into the desired tool position; the inner loop is the arm's joint servo, fed with
+the joint command this controller returns once per JointState. ROS-free: the node and the
+offline tools call :meth:`ImpedanceController.step` the same way.
+
+Phases: waiting -> move_to_start (joint-space, to a point above the wiping line) -> approach
+(descend until contact; it pauses once, `tare`, a few millimetres above the
+nominal surface so that the force estimate can be re-zeroed near the contact pose) -> contact
+(settle on the desired force) -> wipe (strokes) -> lift -> done. Faults: hold (watchdog: the
+wrench is stale; the command is frozen until it is fresh again), retract -> error (over-force,
+or no contact found).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import StrEnum
+from functools import cached_property
+import math
+
+import numpy as np
+
+from ssarm_force_estimator.model import RobotModel
+from ssarm_impedance.admittance import Admittance, paper_offset
+from ssarm_impedance.config import ImpedanceConfig, validate
+from ssarm_impedance.ik import PositionIK
+
+NORMAL = np.array([0.0, 0.0, 1.0])  # outward normal of the (horizontal) table in base_link
+
+
+class Phase(StrEnum):
+    """Phases of the wiping task, as published on ~/state."""
+
+    WAITING = 'waiting'
+    MOVE_TO_START = 'move_to_start'
+    APPROACH = 'approach'
+    TARE = 'tare'
+    CONTACT = 'contact'
+    WIPE = 'wipe'
+    LIFT = 'lift'
+    DONE = 'done'
+    HOLD = 'hold'
+    RETRACT = 'retract'
+    ERROR = 'error'
+
+
+ACTIVE_PHASES = (Phase.MOVE_TO_START, Phase.APPROACH, Phase.TARE, Phase.CONTACT, Phase.WIPE,
+                 Phase.LIFT)
+
+
+@dataclass
+class ControlOutput:
+    """Result of one control step."""
+
+    q: np.ndarray                      # joint position command
+    phase: Phase
+    force_reference: float             # current F_d reference [N] (0 outside contact)
+    target: np.ndarray                 # commanded tool position [m]
+    events: list[tuple[str, str]] = field(default_factory=list)  # (level, message)
+    tare_requested: bool = False       # re-zero the force estimate now (free space, still)
+
+
+def min_jerk(tau: float) -> float:
+    """Minimum-jerk blend 10 t^3 - 15 t^4 + 6 t^5 of tau clipped to [0, 1]."""
+    tau = min(max(tau, 0.0), 1.0)
+    return tau * tau * tau * (10.0 + tau * (-15.0 + 6.0 * tau))
+
+
+@dataclass(frozen=True)
+class Line:
+    """Straight motion from start to end with a trapezoidal speed profile."""
+
+    start: np.ndarray
+    end: np.ndarray
+    speed: float
+    acceleration: float
+
+    @cached_property
+    def length(self) -> float:
+        """Distance from start to end [m]."""
+        return float(np.linalg.norm(self.end - self.start))
+
+    @cached_property
+    def _ramp(self) -> tuple[float, float]:
+        """Ramp time and peak speed (a triangular profile on short lines)."""
+        t_ramp = self.speed / self.acceleration
+        if self.acceleration * t_ramp * t_ramp > self.length:
+            t_ramp = math.sqrt(self.length / self.acceleration)
+        return t_ramp, self.acceleration * t_ramp
+
+    @cached_property
+    def duration(self) -> float:
+        """Time from start to end [s]."""
+        if self.length == 0.0:
+            return 0.0
+        t_ramp, peak = self._ramp
+        return 2.0 * t_ramp + (self.length - peak * t_ramp) / peak
+
+    def distance(self, t: float) -> float:
+        """Distance travelled at time t [m]."""
+        if self.length == 0.0:
+            return 0.0
+        t_ramp, peak = self._ramp
+        total = self.duration
+        t = min(max(t, 0.0), total)
+        if t < t_ramp:
+            return 0.5 * self.acceleration * t * t
+        if t > total - t_ramp:
+            rest = total - t
+            return self.length - 0.5 * self.acceleration * rest * rest
+        return 0.5 * peak * t_ramp + peak * (t - t_ramp)
+
+    def position(self, t: float) -> np.ndarray:
+        """Point of the line at time t."""
+        if self.length == 0.0:
+            return self.start.copy()
+        return self.start + (self.end - self.start) * (self.distance(t) / self.length)
+
+
+class ImpedanceController:
+    """The whole outer loop of the wiping task; call :meth:`step` once per JointState."""
+
+    def __init__(self, model: RobotModel, config: ImpedanceConfig) -> None:
+        reasons = validate(config, model.n, model.lower, model.upper)
+        if reasons:
+            raise ValueError('; '.join(reasons))
+        self.model = model
+        self.config = config
+        self.ik = PositionIK(model, config.ik())
+        self.admittance = Admittance(config.gains())
+        self._step_limit = self._joint_step_limit()
+        self._workspace = (np.array(config.workspace_min), np.array(config.workspace_max))
+        self.phase = Phase.WAITING
+        self.error_message = ''
+        self._held_phase: Phase | None = None
+        self._events: list[tuple[str, str]] = []
+        self._clock = 0.0          # task time: runs only while not holding
+        self._phase_start = 0.0
+        self._last_t: float | None = None
+        self.q_cmd: np.ndarray | None = None
+        self.p_cmd = np.zeros(3)
+        self.force_reference = 0.0
+        self._z_contact = 0.0
+        self._approach_from = np.zeros(3)
+        self._debounce = 0
+        self._tared = False
+        self._tare_request = False
+        self._joint_move: tuple[np.ndarray, np.ndarray, float] | None = None
+        self._line: Line | None = None
+        self._stroke = 0
+        self._started = config.autostart
+        self.first_contact_time: float | None = None
+        self.lift_time: float | None = None
+
+    # --- configuration ----------------------------------------------------------------------
+
+    @property
+    def uses_force(self) -> bool:
+        """True unless the feedback source is `none`."""
+        return self.config.feedback != 'none'
+
+    def reconfigure(self, config: ImpedanceConfig) -> None:
+        """Apply new parameters while running (bumpless for the admittance gains)."""
+        reasons = validate(config, self.model.n, self.model.lower, self.model.upper)
+        if reasons:
+            raise ValueError('; '.join(reasons))
+        for key in ('feedback', 'mode', 'urdf_path', 'base_link', 'tip_link'):
+            if getattr(config, key) != getattr(self.config, key):
+                raise ValueError(f'{key} cannot change while running')
+        self.ik.configure(config.ik())
+        self.admittance.set_gains(config.gains())
+        self.config = config
+        self._step_limit = self._joint_step_limit()
+        self._workspace = (np.array(config.workspace_min), np.array(config.workspace_max))
+
+    def start(self) -> bool:
+        """(Re)start the task from the current command; False if it is running already."""
+        if self.phase in ACTIVE_PHASES or self.phase in (Phase.HOLD, Phase.RETRACT):
+            return False
+        self._started = True
+        if self.q_cmd is not None:
+            self._enter_move_to_start()
+        return True
+
+    # --- helpers ----------------------------------------------------------------------------
+
+    def _event(self, level: str, message: str) -> None:
+        self._events.append((level, message))
+
+    def _set_phase(self, phase: Phase, why: str = '') -> None:
+        if phase != self.phase:
+            text = f'phase {self.phase.value} -> {phase.value}' + (f' ({why})' if why else '')
+            self._event('error' if phase == Phase.ERROR else 'info', text)
+            self.phase = phase
+        self._phase_start = self._clock
+
+    def _fail(self, message: str) -> None:
+        self.error_message = message
+        self._set_phase(Phase.ERROR, message)
+
+    def _tool_position(self, q: np.ndarray) -> np.ndarray:
+        return self.model.fk(q)[:3, 3].copy()
+
+    def _joint_step_limit(self) -> np.ndarray:
+        c = self.config
+        return self.model.velocity_limits * c.control_period * c.max_joint_velocity_scale
+
+    def _command_joints(self, q_target: np.ndarray) -> None:
+        """Rate-limit a joint target into q_cmd."""
+        limit = self._step_limit
+        step = np.minimum(np.maximum(q_target - self.q_cmd, -limit), limit)
+        self.q_cmd = self.ik.clamp(self.q_cmd + step)
+
+    def _command_position(self, target: np.ndarray) -> None:
+        """Workspace-clip, step-limit, solve the IK and rate-limit a tool position target."""
+        c = self.config
+        low, high = self._workspace
+        clipped = np.minimum(np.maximum(target, low), high)
+        if np.any(clipped != target):
+            self._event('warn', f'tool target {np.round(target, 4).tolist()} outside the '
+                        'workspace box: clipped')
+        delta = clipped - self.p_cmd
+        size = math.sqrt(float(delta @ delta))
+        if size > c.max_cartesian_step:
+            clipped = self.p_cmd + delta * (c.max_cartesian_step / size)
+        result = self.ik.solve(self.q_cmd, clipped)
+        self._command_joints(result.q)
+        self.p_cmd = clipped
+
+    def _enter_move_to_start(self) -> None:
+        c = self.config
+        above = np.array([*c.wipe_start, c.table_height + c.approach_height])
+        q_goal = self.q_cmd.copy()
+        # Converge the IK from the current pose (small steps: robust far from the goal), until
+        # the position is reached and the null-space task has settled.
+        for _ in range(400):
+            result = self.ik.solve(q_goal, above, iterations=1)
+            moved = float(np.max(np.abs(result.q - q_goal)))
+            q_goal = result.q
+            if result.error < 1e-7 and moved < 1e-5:
+                break
+        result = self.ik.solve(q_goal, above, iterations=5)
+        if result.error > 1e-3:
+            self._fail(f'start point {above.round(3).tolist()} unreachable '
+                       f'(IK residual {result.error * 1000:.1f} mm)')
+            return
+        q_goal = result.q
+        speeds = self.model.velocity_limits * c.move_velocity_scale
+        duration = max(1.0, 1.875 * float(np.max(np.abs(q_goal - self.q_cmd) / speeds)))
+        self._joint_move = (self.q_cmd.copy(), q_goal, duration)
+        self._set_phase(Phase.MOVE_TO_START)
+
+    def _ramp_force_reference(self, dt: float) -> None:
+        c = self.config
+        step = c.desired_force_rate * dt
+        self.force_reference += float(np.clip(c.desired_force - self.force_reference,
+                                              -step, step))
+
+    def _normal_height(self, force: float | None, dt: float) -> float:
+        """Commanded tool height from the force law while in contact."""
+        c = self.config
+        if not self.uses_force:
+            return self._z_contact
+        self._ramp_force_reference(dt)
+        if c.mode == 'paper':
+            return c.table_height + paper_offset(force, self.force_reference, c.table_stiffness)
+        return self._z_contact + self.admittance.update(force - self.force_reference, dt)
+
+    # --- the step ---------------------------------------------------------------------------
+
+    def step(self, t: float, q_measured: np.ndarray, force: float | None = None,
+             force_time: float | None = None) -> ControlOutput:
+        """Advance to time t [s] with the measured joints and the normal force F_n [N].
+
+        force is the component along the table normal of the wrench the environment exerts on
+        the tool (pressing on the table: positive), measured at force_time (its stamp); None
+        when no wrench has arrived. Returns the joint command for this cycle.
+        """
+        self._events = []
+        c = self.config
+        q_measured = np.asarray(q_measured, dtype=float)
+        dt = 0.0 if self._last_t is None else t - self._last_t
+        if dt < 0.0 or dt > 50.0 * c.control_period:
+            if self._last_t is not None:
+                self._event('warn', f'time jumped by {dt:.4f} s: step skipped in the laws')
+            dt = 0.0
+        self._last_t = t
+        if self.q_cmd is None:
+            if q_measured.shape != (self.model.n,) or not np.all(np.isfinite(q_measured)):
+                raise ValueError(f'need {self.model.n} finite joint positions')
+            self.q_cmd = self.ik.clamp(q_measured.copy())
+            self.p_cmd = self._tool_position(self.q_cmd)
+            if self._started:
+                self._enter_move_to_start()
+        fresh = (force is not None and force_time is not None and math.isfinite(force)
+                 and t - force_time <= c.watchdog_timeout + 1e-9)
+        if self.uses_force and self.phase in (*ACTIVE_PHASES, Phase.HOLD):
+            if not fresh:
+                if self.phase != Phase.HOLD:
+                    age = 'none received' if force_time is None else f'{t - force_time:.3f} s old'
+                    self._event('warn', f'wrench stale ({age}): holding position')
+                    self._held_phase = self.phase
+                    held_clock = self._clock - self._phase_start
+                    self._set_phase(Phase.HOLD, 'watchdog')
+                    self._phase_start = self._clock - held_clock
+                return self._output()
+            if self.phase == Phase.HOLD:
+                held = self._held_phase or Phase.MOVE_TO_START
+                self._event('info', 'wrench fresh again: resuming')
+                phase_start = self._phase_start
+                self._set_phase(held, 'wrench fresh')
+                self._phase_start = phase_start
+        if self.uses_force and fresh and force > c.max_force and \
+                self.phase not in (Phase.RETRACT, Phase.ERROR, Phase.WAITING):
+            self.error_message = (f'contact force {force:.2f} N above max_force '
+                                  f'{c.max_force:.2f} N')
+            self._event('error', self.error_message + ': retracting')
+            start = self.p_cmd.copy()
+            self._line = Line(start, start + NORMAL * c.retract_distance, c.retract_speed,
+                              c.wipe_acceleration)
+            self._set_phase(Phase.RETRACT, 'over-force')
+        self._clock += dt
+        elapsed = self._clock - self._phase_start
+        if self.phase == Phase.MOVE_TO_START:
+            q_from, q_to, duration = self._joint_move
+            s = min_jerk(elapsed / duration)
+            self._command_joints(q_from + (q_to - q_from) * s)
+            self.p_cmd = self._tool_position(self.q_cmd)
+            if elapsed >= duration and np.allclose(self.q_cmd, q_to, atol=1e-6):
+                self._approach_from = self.p_cmd.copy()
+                self._debounce = 0
+                self._tared = False
+                self._set_phase(Phase.APPROACH)
+        elif self.phase == Phase.APPROACH:
+            self._approach(force if fresh else None, elapsed)
+        elif self.phase == Phase.TARE:
+            if self.uses_force and self._contact_detected(force if fresh else None):
+                self._enter_contact(force, 0.0)
+            elif elapsed >= c.tare_duration:
+                self._approach_from = self.p_cmd.copy()
+                self._set_phase(Phase.APPROACH, 'force estimate re-zeroed')
+        elif self.phase == Phase.CONTACT:
+            xy = np.array(c.wipe_start)
+            self._command_position(np.array([*xy, self._normal_height(force, dt)]))
+            if elapsed >= c.wipe_settle_time:
+                self._start_stroke(0)
+        elif self.phase == Phase.WIPE:
+            xy = self._line.position(elapsed)
+            self._command_position(np.array([*xy, self._normal_height(force, dt)]))
+            if elapsed >= self._line.duration:
+                if self._stroke + 1 < c.wipe_strokes:
+                    self._start_stroke(self._stroke + 1)
+                else:
+                    self.lift_time = t
+                    start = self.p_cmd.copy()
+                    top = np.array([*start[:2], c.table_height + c.lift_height])
+                    self._line = Line(start, top, c.lift_speed, c.wipe_acceleration)
+                    self.force_reference = 0.0
+                    self._set_phase(Phase.LIFT)
+        elif self.phase in (Phase.LIFT, Phase.RETRACT):
+            self._command_position(self._line.position(elapsed))
+            if elapsed >= self._line.duration:
+                if self.phase == Phase.LIFT:
+                    self._set_phase(Phase.DONE)
+                else:
+                    self._fail(self.error_message or 'retracted')
+        return self._output()
+
+    def _approach(self, force: float | None, elapsed: float) -> None:
+        c = self.config
+        if self.uses_force and self._contact_detected(force):
+            self._enter_contact(force, self._approach_speed(elapsed))
+            return
+        if c.tare_height > 0.0 and not self._tared:
+            # Stop smoothly a few millimetres above the nominal surface to re-zero the estimate.
+            line = self._tare_line()
+            self._command_position(line.position(elapsed))
+            if elapsed >= line.duration:
+                self._tared = True
+                self._tare_request = True
+                self._set_phase(Phase.TARE, f'{c.tare_height * 1000:.1f} mm above the table')
+            return
+        speed = c.approach_search_speed if self._tared else c.approach_speed
+        if not self.uses_force:
+            # Position control only: go to the depth that eq. 40 says gives F_d.
+            z_goal = c.table_height - c.desired_force / c.table_stiffness
+            line = Line(self._approach_from, np.array([*self._approach_from[:2], z_goal]),
+                        speed, c.wipe_acceleration)
+            self._command_position(line.position(elapsed))
+            if elapsed >= line.duration:
+                self._z_contact = z_goal
+                self.force_reference = c.desired_force  # the target, though nothing measures it
+                self.first_contact_time = self._last_t
+                self._set_phase(Phase.CONTACT, 'reached the nominal contact depth')
+            return
+        ramp = speed / c.wipe_acceleration
+        if elapsed < ramp:
+            depth = 0.5 * c.wipe_acceleration * elapsed * elapsed
+        else:
+            depth = 0.5 * speed * ramp + speed * (elapsed - ramp)
+        z = self._approach_from[2] - depth
+        if z < c.table_height - c.approach_max_depth:
+            self._fail(f'no contact found down to {z:.3f} m')
+            return
+        self._command_position(np.array([*self._approach_from[:2], z]))
+
+    def _tare_line(self) -> Line:
+        c = self.config
+        end = np.array([*self._approach_from[:2], c.table_height + c.tare_height])
+        return Line(self._approach_from, end, c.approach_speed, c.wipe_acceleration)
+
+    def _approach_speed(self, elapsed: float) -> float:
+        """Descent speed of the approach reference at `elapsed` (for a bumpless switch)."""
+        c = self.config
+        if c.tare_height > 0.0 and not self._tared:
+            line = self._tare_line()
+            step = 1e-3
+            return (line.distance(elapsed) - line.distance(elapsed - step)) / step
+        speed = c.approach_search_speed if self._tared else c.approach_speed
+        return min(speed, c.wipe_acceleration * elapsed)
+
+    def _contact_detected(self, force: float | None) -> bool:
+        if force is not None and force > self.config.contact_threshold:
+            self._debounce += 1
+        else:
+            self._debounce = 0
+        return self._debounce >= self.config.contact_debounce
+
+    def _enter_contact(self, force: float, speed: float) -> None:
+        """Switch to the force law, bumplessly: offset 0 at the current command, its speed."""
+        c = self.config
+        self._z_contact = float(self.p_cmd[2])
+        self.admittance.set_gains(c.gains())
+        self.admittance.reset(x=0.0, v=-speed)
+        self.force_reference = float(force)
+        self.first_contact_time = self._last_t
+        self._set_phase(Phase.CONTACT, f'contact at {force:.2f} N')
+
+    def _start_stroke(self, index: int) -> None:
+        c = self.config
+        a, b = np.array(c.wipe_start), np.array(c.wipe_end)
+        start, end = (a, b) if index % 2 == 0 else (b, a)
+        self._line = Line(self.p_cmd[:2].copy() if index == 0 else start, end, c.wipe_speed,
+                          c.wipe_acceleration)
+        self._stroke = index
+        if self.phase != Phase.WIPE:
+            self._set_phase(Phase.WIPE)
+        else:
+            self._phase_start = self._clock
+        self._event('info', f'stroke {index + 1}/{c.wipe_strokes}')
+
+    def _output(self) -> ControlOutput:
+        tare, self._tare_request = self._tare_request, False
+        return ControlOutput(q=self.q_cmd.copy(), phase=self.phase,
+                             force_reference=self.force_reference, target=self.p_cmd.copy(),
+                             events=self._events, tare_requested=tare)

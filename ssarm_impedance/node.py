@@ -1,0 +1,333 @@
+"""ROS 2 node ssarm_impedance: one /joint_commands per /joint_states from the wiping controller.
+
+Subscribes /joint_states and, by the `feedback` parameter, /estimated_wrench or
+/ft_sensor/wrench (or nothing). The command answering JointState k carries JointState k's stamp
+and uses the wrench stamped k as soon as it arrives (lockstep simulators wait for exactly that).
+No callback ever blocks: the command is published from whichever callback completes the pair,
+and a wall-clock timer answers a JointState whose wrench does not come (the controller's
+watchdog then holds the arm). Publishes ~/state (std_msgs/String, latched, on every phase
+change) and ~/desired_wrench (the force reference, stamped like the command). It calls the
+estimator's tare service (`tare.service`) at the `tare` pause just above the table. Service
+~/start (std_srvs/Trigger) restarts a finished task.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+from geometry_msgs.msg import WrenchStamped
+import numpy as np
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+import rclpy
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+    qos_profile_sensor_data,
+)
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from ssarm_force_estimator.model import RobotModel
+from ssarm_force_estimator.resources import default_urdf_path
+from ssarm_impedance.config import PARAMS, ImpedanceConfig
+from ssarm_impedance.controller import NORMAL, ImpedanceController, Phase
+
+WRENCH_TOPICS = {'estimated': '/estimated_wrench', 'ft_sensor': '/ft_sensor/wrench'}
+WARN_PERIOD = 2.0  # s of wall time between repeats of one kind of warning
+
+
+def _stamp(msg_stamp) -> float:
+    return msg_stamp.sec + 1e-9 * msg_stamp.nanosec
+
+
+class ImpedanceNode(Node):
+    """Wraps :class:`ImpedanceController`; see the module docstring for the wiring."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('ssarm_impedance', **kwargs)
+        for name, spec in PARAMS.items():
+            descriptor = ParameterDescriptor(description=spec.description,
+                                             read_only=spec.read_only)
+            if spec.bounds is not None:
+                low, high = spec.bounds
+                if isinstance(spec.default, int):
+                    descriptor.integer_range = [IntegerRange(from_value=int(low),
+                                                             to_value=int(high), step=1)]
+                else:
+                    descriptor.floating_point_range = [FloatingPointRange(
+                        from_value=float(low), to_value=float(high), step=0.0)]
+            if not spec.read_only:
+                descriptor.additional_constraints = 'checked with all others on every set: ' \
+                    'see docs/impedance.md'
+            default = spec.default
+            if isinstance(default, list):
+                default = [float(v) for v in default]
+            self.declare_parameter(name, default, descriptor)
+        values = {name: self.get_parameter(name).value for name in PARAMS}
+        config = ImpedanceConfig.from_params(values)  # raises ValueError on bad types
+        urdf = config.urdf_path or str(default_urdf_path())
+        self.model = RobotModel.from_urdf(urdf, config.base_link, config.tip_link)
+        self.controller = ImpedanceController(self.model, config)  # raises on invalid values
+        self.config = config
+        self._warned: dict[str, float] = {}
+        self._index_cache: tuple[tuple[str, ...], np.ndarray | None] = ((), None)
+        self._pending: tuple[float, object, np.ndarray, float] | None = None
+        self._force: float | None = None
+        self._force_stamp: float | None = None
+        self._last_phase: Phase | None = None
+        self.commands_sent = 0
+
+        # Latched; depth 10 so that a subscriber never misses a quick sequence of phases.
+        state_qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                               durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                               history=HistoryPolicy.KEEP_LAST)
+        self.state_pub = self.create_publisher(String, '~/state', state_qos)
+        self.desired_pub = self.create_publisher(WrenchStamped, '~/desired_wrench', 10)
+        self.command_pub = self.create_publisher(JointState, '/joint_commands', 10)
+        self._command_msg = JointState()
+        self._command_msg.name = list(self.model.joint_names)
+        self._desired_msg = WrenchStamped()
+        self._desired_msg.header.frame_id = config.base_link
+        self.create_subscription(JointState, '/joint_states', self._on_joint_state,
+                                 qos_profile_sensor_data)
+        if config.feedback in WRENCH_TOPICS:
+            self.create_subscription(WrenchStamped, WRENCH_TOPICS[config.feedback],
+                                     self._on_wrench, qos_profile_sensor_data)
+            self.create_timer(0.005, self._on_timer)
+        self.create_service(Trigger, '~/start', self._on_start)
+        self._tare_client = None
+        if config.tare_service:
+            self._tare_client = self.create_client(Trigger, config.tare_service)
+        self.tares_requested = 0
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._publish_state()
+        self.get_logger().info(
+            f'feedback={config.feedback} mode={config.mode} F_d={config.desired_force} N, '
+            f'admittance M={config.admittance_mass} B={config.admittance_damping} '
+            f'K={config.admittance_stiffness} Ki={config.admittance_integral_gain} '
+            f'(damping ratio {config.effective_damping_ratio():.2f} against '
+            f'{config.table_stiffness:g} N/m)')
+
+    # --- helpers ----------------------------------------------------------------------------
+
+    def _warn(self, key: str, message: str) -> None:
+        now = time.monotonic()
+        if now - self._warned.get(key, -1e9) >= WARN_PERIOD:
+            self._warned[key] = now
+            self.get_logger().warning(message)
+
+    def _publish_state(self) -> None:
+        phase = self.controller.phase
+        if phase != self._last_phase:
+            self._last_phase = phase
+            self.state_pub.publish(String(data=phase.value))
+
+    def _joint_indices(self, names: list[str]) -> np.ndarray | None:
+        key = tuple(names)
+        if key != self._index_cache[0]:
+            try:
+                index = np.array([key.index(n) for n in self.model.joint_names])
+            except ValueError:
+                index = None
+            self._index_cache = (key, index)
+        return self._index_cache[1]
+
+    # --- callbacks --------------------------------------------------------------------------
+
+    def _on_joint_state(self, msg: JointState) -> None:
+        stamp = _stamp(msg.header.stamp)
+        index = self._joint_indices(list(msg.name))
+        if index is None or len(msg.position) != len(msg.name):
+            self._warn('names', f'JointState without all of {list(self.model.joint_names)} '
+                       'or with mismatched lengths: holding the last command')
+            self._send_hold(msg.header.stamp)
+            return
+        q = np.asarray(msg.position, dtype=float)[index]
+        if not np.all(np.isfinite(q)):
+            self._warn('nan', 'non-finite joint positions: holding the last command')
+            self._send_hold(msg.header.stamp)
+            return
+        if not self.controller.uses_force:
+            self._control(stamp, msg.header.stamp, q)
+            return
+        if self._pending is not None:  # its wrench never came: answer it before moving on
+            self._answer_pending()
+        self._pending = (stamp, msg.header.stamp, q, time.monotonic())
+        if self._force_stamp is not None and self._force_stamp >= stamp:
+            self._answer_pending()
+
+    def _on_wrench(self, msg: WrenchStamped) -> None:
+        f = np.array([msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z])
+        if not np.all(np.isfinite(f)):
+            self._warn('wrench_nan', 'non-finite wrench ignored')
+            return
+        frame = msg.header.frame_id
+        if frame and frame != self.config.base_link:
+            if frame != self.config.tip_link or self._pending is None:
+                self._warn('frame', f'wrench in frame {frame!r} ignored: expected '
+                           f'{self.config.base_link!r} or {self.config.tip_link!r}')
+                return
+            f = self.model.fk(self._pending[2])[:3, :3] @ f
+        self._force = float(f @ NORMAL)
+        self._force_stamp = _stamp(msg.header.stamp)
+        if self._pending is not None and self._force_stamp >= self._pending[0]:
+            self._answer_pending()
+
+    def _on_timer(self) -> None:
+        pending = self._pending
+        if pending is not None and \
+                time.monotonic() - pending[3] > self.config.wrench_wait_timeout:
+            self._warn('wait', f'no wrench for the JointState at {pending[0]:.3f} s within '
+                       f'{self.config.wrench_wait_timeout} s: answering with the last one')
+            self._answer_pending()
+
+    def _answer_pending(self) -> None:
+        stamp, stamp_msg, q, _ = self._pending
+        self._pending = None
+        self._control(stamp, stamp_msg, q)
+
+    def _control(self, stamp: float, stamp_msg, q: np.ndarray) -> None:
+        try:
+            out = self.controller.step(stamp, q, self._force, self._force_stamp)
+        except ValueError as error:
+            self._warn('step', f'control step failed: {error}')
+            self._send_hold(stamp_msg)
+            return
+        for level, text in out.events:
+            if level == 'error':
+                self.get_logger().error(text)
+            elif level == 'warn':
+                self._warn(' '.join(text.split(' ')[:2]), text)
+            else:
+                self.get_logger().info(text)
+        self._publish_state()
+        self._send(stamp_msg, out.q, out.force_reference)
+        if out.tare_requested:
+            self._request_tare()
+
+    def _request_tare(self) -> None:
+        client = self._tare_client
+        if client is None:
+            return
+        if not client.service_is_ready():
+            log = self.get_logger().warning if self.config.feedback == 'estimated' \
+                else self.get_logger().info
+            log(f'{self.config.tare_service} not available: approaching without re-zeroing '
+                'the force estimate')
+            return
+        self.tares_requested += 1
+        future = client.call_async(Trigger.Request())
+
+        def done(fut) -> None:
+            result = fut.result()
+            if result is None or not result.success:
+                message = 'no response' if result is None else result.message
+                self.get_logger().warning(f'tare request failed: {message}')
+            else:
+                self.get_logger().info(f'force estimate re-zeroed: {result.message}')
+
+        future.add_done_callback(done)
+
+    def _send(self, stamp_msg, q: np.ndarray, force_reference: float) -> None:
+        # Messages are reused: building rclpy messages costs more than filling them.
+        cmd = self._command_msg
+        cmd.header.stamp = stamp_msg
+        cmd.position = q.tolist()
+        self.command_pub.publish(cmd)
+        desired = self._desired_msg
+        desired.header.stamp = stamp_msg
+        desired.wrench.force.z = float(force_reference)
+        self.desired_pub.publish(desired)
+        self.commands_sent += 1
+
+    def _send_hold(self, stamp_msg) -> None:
+        if self.controller.q_cmd is not None:
+            self._send(stamp_msg, self.controller.q_cmd, self.controller.force_reference)
+
+    def _on_start(self, _request, response):
+        response.success = self.controller.start()
+        response.message = 'started' if response.success else \
+            f'task running (phase {self.controller.phase.value})'
+        return response
+
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        changes = {}
+        for p in params:
+            if p.name not in PARAMS:
+                continue
+            value = p.value
+            if isinstance(value, list | tuple):
+                value = [float(v) for v in value]
+            changes[p.name] = value
+        if not changes:
+            return SetParametersResult(successful=True)
+        try:
+            config = ImpedanceConfig.from_params(changes, base=self.config)
+            self.controller.reconfigure(config)
+        except ValueError as error:
+            return SetParametersResult(successful=False, reason=str(error))
+        self.config = config
+        changed = ', '.join(f'{k}={v}' for k, v in changes.items())
+        self.get_logger().info(f'parameters changed: {changed}')
+        return SetParametersResult(successful=True)
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the node until Ctrl-C; `--executor single` selects rclpy's SingleThreadedExecutor."""
+    from rclpy.utilities import remove_ros_args
+
+    argv = sys.argv if args is None else ['ssarm_impedance', *args]
+    own = remove_ros_args(argv)[1:]
+    kind = 'events'
+    if own[:1] == ['--executor'] and len(own) > 1 and own[1] in ('events', 'single'):
+        kind = own[1]
+    elif own:
+        print(f'ssarm_impedance: unknown arguments {own} (only --executor events|single)',
+              file=sys.stderr)
+        raise SystemExit(2)
+    rclpy.init(args=argv)
+    node = None
+    try:
+        node = ImpedanceNode()
+        executor = _executor(kind)
+        executor.add_node(node)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ValueError, ParameterException) as error:
+        print(f'ssarm_impedance: invalid parameters: {error}', file=sys.stderr, flush=True)
+        raise SystemExit(2) from None
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def _executor(kind: str):
+    """Return rclpy's EventsExecutor (the default; faster) or its SingleThreadedExecutor."""
+    if kind == 'events':
+        try:
+            from rclpy.experimental import EventsExecutor
+            return EventsExecutor()
+        except ImportError:  # pragma: no cover - rclpy without the experimental executor
+            pass
+    from rclpy.executors import SingleThreadedExecutor
+    return SingleThreadedExecutor()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,133 @@
+"""The wiping controller on a kinematic arm over a spring table: phases, force, safety."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from ssarm_impedance.config import ImpedanceConfig
+from ssarm_impedance.controller import ImpedanceController, Phase
+
+DT = 0.001
+SHORT = ImpedanceConfig(feedback='ft_sensor', wipe_start=(0.45, -0.03), wipe_end=(0.45, 0.03),
+                        approach_height=0.01, wipe_settle_time=0.2, lift_height=0.02)
+
+
+def run(model, arm, config=SHORT, seconds=12.0, force_fn=None, stamp_fn=None):
+    """Run controller and arm until done/error; return controller and a per-step log."""
+    controller = ImpedanceController(model, config)
+    log = []
+    for k in range(int(seconds / DT)):
+        t = k * DT
+        force = arm.force() if force_fn is None else force_fn(t, arm.force())
+        stamp = t if stamp_fn is None else stamp_fn(t)
+        if config.feedback == 'none':
+            force = stamp = None
+        out = controller.step(t, arm.q, force, stamp)
+        arm.step(out.q, DT)
+        log.append((t, out.phase, arm.force(), *arm.position(), out.q.copy(),
+                    out.force_reference, out.tare_requested))
+        if out.phase in (Phase.DONE, Phase.ERROR):
+            break
+    return controller, log
+
+
+def phases(log):
+    order = []
+    for entry in log:
+        if not order or order[-1] != entry[1]:
+            order.append(entry[1])
+    return order
+
+
+def test_the_task_runs_through_all_phases_and_holds_the_force(model, arm) -> None:
+    controller, log = run(model, arm)
+    assert phases(log) == [Phase.MOVE_TO_START, Phase.APPROACH, Phase.TARE, Phase.APPROACH,
+                           Phase.CONTACT, Phase.WIPE, Phase.LIFT, Phase.DONE]
+    assert sum(1 for e in log if e[8]) == 1  # one tare request, in free space
+    tare = next(e for e in log if e[8])
+    assert tare[2] == 0.0 and tare[5] == pytest.approx(SHORT.tare_height, abs=2e-4)
+    t = np.array([e[0] for e in log])
+    force = np.array([e[2] for e in log])
+    y = np.array([e[4] for e in log])
+    window = (t > controller.first_contact_time + 1.0) & (t < controller.lift_time - 0.2)
+    assert window.sum() > 500
+    assert np.max(np.abs(force[window] - 2.0)) < 0.1
+    wiping = np.array([e[1] == Phase.WIPE for e in log])
+    assert y[wiping].min() < -0.029 and y[wiping].max() > 0.029  # the strokes cover the line
+    assert log[-1][5] > SHORT.table_height + SHORT.lift_height - 1e-3  # lifted off
+    steps = np.abs(np.diff(np.array([e[6] for e in log]), axis=0))
+    assert np.all(steps <= model.velocity_limits * DT * SHORT.max_joint_velocity_scale + 1e-12)
+
+
+def test_position_control_only_goes_to_the_nominal_depth(model, arm) -> None:
+    config = replace(SHORT, feedback='none')
+    controller, log = run(model, arm, config)
+    assert phases(log)[-1] == Phase.DONE
+    assert controller._z_contact == pytest.approx(-config.desired_force / config.table_stiffness)
+
+
+def test_paper_mode_settles_on_half_the_desired_force(model, arm) -> None:
+    config = replace(SHORT, mode='paper')
+    controller, log = run(model, arm, config)
+    t = np.array([e[0] for e in log])
+    force = np.array([e[2] for e in log])
+    window = (t > controller.first_contact_time + 1.0) & (t < controller.lift_time - 0.2)
+    assert np.mean(force[window]) == pytest.approx(1.0, abs=0.05)
+
+
+def test_over_force_retracts_and_stops_with_an_error(model, arm) -> None:
+    def push(t, force):
+        return 20.0 if t > 4.0 else force
+
+    controller, log = run(model, arm, force_fn=push)
+    order = phases(log)
+    assert order[-2:] == [Phase.RETRACT, Phase.ERROR]
+    assert 'max_force' in controller.error_message
+    z_start = next(e[5] for e in log if e[1] == Phase.RETRACT)
+    assert log[-1][5] > z_start + 0.9 * SHORT.retract_distance
+
+
+def test_the_watchdog_holds_while_the_wrench_is_stale_then_resumes(model, arm) -> None:
+    def stamp(t):
+        return 3.5 if 3.5 <= t < 3.8 else t  # the wrench stops updating for 0.3 s
+
+    _, log = run(model, arm, stamp_fn=stamp)
+    order = phases(log)
+    assert Phase.HOLD in order and order[-1] == Phase.DONE
+    held = [e for e in log if e[1] == Phase.HOLD]
+    assert held[0][0] == pytest.approx(3.5 + SHORT.watchdog_timeout + DT, abs=1.5 * DT)
+    assert held[-1][0] == pytest.approx(3.8 - DT, abs=1.5 * DT)
+    commands = np.array([e[6] for e in held])
+    assert np.max(np.abs(commands - commands[0])) == 0.0  # frozen command
+    resumed = order[order.index(Phase.HOLD) + 1]
+    assert resumed == order[order.index(Phase.HOLD) - 1]
+
+
+def test_no_contact_within_the_search_depth_is_an_error(model, arm) -> None:
+    arm.height = -1.0
+    controller, log = run(model, arm)
+    assert phases(log)[-1] == Phase.ERROR
+    assert 'no contact' in controller.error_message
+
+
+def test_reconfigure_rejects_bad_gains_and_read_only_changes(model) -> None:
+    controller = ImpedanceController(model, SHORT)
+    with pytest.raises(ValueError, match='admittance: unstable'):
+        controller.reconfigure(replace(SHORT, admittance_integral_gain=80.0,
+                                       admittance_damping=150.0))
+    with pytest.raises(ValueError, match='feedback cannot change'):
+        controller.reconfigure(replace(SHORT, feedback='estimated'))
+    controller.reconfigure(replace(SHORT, admittance_damping=500.0))
+    assert controller.admittance.gains.damping == 500.0
+
+
+def test_invalid_configurations_are_rejected_at_construction(model) -> None:
+    with pytest.raises(ValueError, match='contact_threshold < desired_force'):
+        ImpedanceController(model, replace(SHORT, contact_threshold=3.0))
+    with pytest.raises(ValueError, match='outside the workspace'):
+        ImpedanceController(model, replace(SHORT, wipe_end=(1.5, 0.0)))
+    with pytest.raises(ValueError, match='mass must be > 0'):
+        ImpedanceController(model, replace(SHORT, admittance_mass=-1.0))

@@ -354,7 +354,8 @@ def format_table(metrics: dict[str, Any]) -> str:
         ('samples', f'{metrics["samples"]} of {metrics["joint_state_samples"]} '
                     f'(skip {metrics["skip_s"]:g} s)'),
         ('RMSE [N]', f'{metrics["rmse_n"]:.4f}'),
-        ('percentage error [%]', f'{metrics["percentage_error"]:.2f}'),
+        ('percentage error [%]', f'{metrics["percentage_error"]:.2f}'
+         if math.isfinite(metrics['percentage_error']) else 'undefined (no force in the truth)'),
         ('RMSE x / y / z [N]', ' / '.join(f'{per_axis[a]:.4f}' for a in AXES)),
         ('max error [N]', f'{metrics["max_error_n"]:.4f}'),
         ('max |F_true| [N]', f'{metrics["max_true_force_n"]:.4f}'),

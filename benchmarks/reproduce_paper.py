@@ -312,9 +312,10 @@ def markdown(results: dict[str, dict[str, Any]], methods: tuple[str, ...], ns: A
         lines += [f'Summary: with the configured method `{default_method}` the percentage error '
                   f'is {min(ours):.2f}-{max(ours):.2f} % over cases '
                   f'{", ".join(c.upper() for c in results)}; the paper reports '
-                  f'{min(theirs):.2f}-{max(theirs):.2f} %. The paper\'s simulation runs "inaccurate dynamic '
-                  'models" but states neither their error nor its sensor noise; ours has ~10 % '
-                  'mass and inertia error, COM shifts, encoder quantisation and JTS noise '
+                  f'{min(theirs):.2f}-{max(theirs):.2f} %. The paper\'s simulation runs '
+                  '"inaccurate dynamic models" but states neither their error nor its sensor '
+                  'noise; ours has ~10 % mass and inertia error, COM shifts, encoder '
+                  'quantisation and JTS noise '
                   '(config/sim.yaml).', '']
 
     lines += ['## Figures', '']

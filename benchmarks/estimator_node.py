@@ -42,7 +42,7 @@ def run(executor: str, duration: float, rate: float, method: str) -> dict[str, f
 
     command = [sys.executable, '-m', 'ssarm_force_estimator.estimator_node']
     if executor == 'events':
-        command.append('--events-executor')
+        command += ['--executor', 'events']
     command += ['--ros-args', '-p', 'reliable:=true', '-p', f'method:={method}',
                 '--log-level', 'warn']
     proc = subprocess.Popen(command)

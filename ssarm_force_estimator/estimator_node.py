@@ -10,8 +10,6 @@ from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
@@ -21,7 +19,7 @@ from std_srvs.srv import Trigger
 from ssarm_force_estimator.estimation import EstimatorConfig, make_estimator
 from ssarm_force_estimator.estimation.config import NODE_NAME
 from ssarm_force_estimator.model import RobotModel, UrdfError
-from ssarm_force_estimator.node_runtime import make_executor, spin_until_shutdown
+from ssarm_force_estimator.node_runtime import run_node
 from ssarm_force_estimator.resources import default_urdf_path
 
 DESCRIPTIONS = {
@@ -266,27 +264,8 @@ class EstimatorNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    """Run the node; `--events-executor` (before --ros-args) uses rclpy's EventsExecutor."""
-    argv = list(sys.argv if args is None else args)
-    events = '--events-executor' in argv
-    argv = [a for a in argv if a != '--events-executor']
-    rclpy.init(args=argv)
-    node = None
-    try:
-        node = EstimatorNode()
-        executor = make_executor('events' if events else 'single')
-        executor.add_node(node)
-        spin_until_shutdown(executor)
-    except ValueError as exc:
-        print(f'{NODE_NAME}: {exc}', file=sys.stderr)
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    """Run the node (argv-like `args`; `--executor events` before --ros-args: EventsExecutor)."""
+    return run_node(EstimatorNode, NODE_NAME, args)
 
 
 if __name__ == '__main__':

@@ -24,9 +24,6 @@ from rcl_interfaces.msg import (
     ParameterDescriptor,
     SetParametersResult,
 )
-import rclpy
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (
@@ -41,6 +38,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from ssarm_force_estimator.model import RobotModel
+from ssarm_force_estimator.node_runtime import run_node
 from ssarm_force_estimator.resources import default_urdf_path
 from ssarm_impedance.config import PARAMS, ImpedanceConfig
 from ssarm_impedance.controller import NORMAL, ImpedanceController, Phase
@@ -285,49 +283,10 @@ class ImpedanceNode(Node):
         return SetParametersResult(successful=True)
 
 
-def main(args: list[str] | None = None) -> None:
+def main(args: list[str] | None = None) -> int:
     """Run the node until Ctrl-C; `--executor single` selects rclpy's SingleThreadedExecutor."""
-    from rclpy.utilities import remove_ros_args
-
-    argv = sys.argv if args is None else ['ssarm_impedance', *args]
-    own = remove_ros_args(argv)[1:]
-    kind = 'events'
-    if own[:1] == ['--executor'] and len(own) > 1 and own[1] in ('events', 'single'):
-        kind = own[1]
-    elif own:
-        print(f'ssarm_impedance: unknown arguments {own} (only --executor events|single)',
-              file=sys.stderr)
-        raise SystemExit(2)
-    rclpy.init(args=argv)
-    node = None
-    try:
-        node = ImpedanceNode()
-        executor = _executor(kind)
-        executor.add_node(node)
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, ParameterException) as error:
-        print(f'ssarm_impedance: invalid parameters: {error}', file=sys.stderr, flush=True)
-        raise SystemExit(2) from None
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-
-
-def _executor(kind: str):
-    """Return rclpy's EventsExecutor (the default; faster) or its SingleThreadedExecutor."""
-    if kind == 'events':
-        try:
-            from rclpy.experimental import EventsExecutor
-            return EventsExecutor()
-        except ImportError:  # pragma: no cover - rclpy without the experimental executor
-            pass
-    from rclpy.executors import SingleThreadedExecutor
-    return SingleThreadedExecutor()
+    return run_node(ImpedanceNode, 'ssarm_impedance', args, default_executor='events')
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

@@ -15,11 +15,7 @@ from rcl_interfaces.msg import (
     ParameterDescriptor,
     SetParametersResult,
 )
-import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -27,6 +23,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
+from ssarm_force_estimator.node_runtime import run_node
 from ssarm_sim.config import DESCRIPTIONS, SimConfig
 from ssarm_sim.scenario import ScenarioError, load_scenario
 from ssarm_sim.simulator import SimStep, Simulator
@@ -376,25 +373,8 @@ class SimNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    """Run the simulator node until shutdown."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SimNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except _rclpy.RCLError:
-        if rclpy.ok():
-            raise  # a real failure, not the shutdown race of a signal
-    except (ValueError, ParameterException) as error:
-        print(f'ssarm_sim: {error}')
-        return 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    """Run the simulator node until shutdown (argv-like `args`, `--executor` as the others)."""
+    return run_node(SimNode, 'ssarm_sim', args)
 
 
 if __name__ == '__main__':

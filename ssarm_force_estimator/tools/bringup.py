@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import dataclass, field
+import math
 import os
 from pathlib import Path
 import shutil
@@ -21,6 +22,7 @@ import sys
 import time
 from typing import Any
 
+from ssarm_force_estimator.node_runtime import make_executor
 from ssarm_force_estimator.resources import config_dir
 
 FEEDBACK = ('estimated', 'ft_sensor', 'none')
@@ -120,16 +122,6 @@ def make_nodes(specs: list[NodeSpec], context: Any) -> list[Any]:
     return nodes
 
 
-def make_executor(context: Any) -> Any:
-    """Return the fastest executor available: rclpy's EventsExecutor, else single-threaded."""
-    try:
-        from rclpy.experimental import EventsExecutor
-        return EventsExecutor(context=context)
-    except ImportError:  # pragma: no cover - older rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        return SingleThreadedExecutor(context=context)
-
-
 class Watch:
     """Sim time (/clock) and task phase (/ssarm_impedance/state) seen by a small node."""
 
@@ -187,6 +179,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--in-process', action='store_true',
                         help='run the three nodes on one executor in this process')
     parser.add_argument('--gui', action='store_true', help='open the PyBullet viewer')
+    parser.add_argument('--real-time-factor', type=float, default=0.0, metavar='R',
+                        help='0 (default): lockstep, as fast as the loop allows; R > 0: no '
+                             'lockstep, the simulator paced at R x wall-clock time')
     return parser
 
 
@@ -227,7 +222,11 @@ def main(args: list[str] | None = None) -> int:
     if ns.duration is not None and ns.duration <= 0.0:
         print('ssarm_bringup: --duration must be positive', file=sys.stderr)
         return 2
-    specs = graph(ns.feedback, ns.gui)
+    if not math.isfinite(ns.real_time_factor) or ns.real_time_factor < 0.0:
+        print('ssarm_bringup: --real-time-factor must be >= 0', file=sys.stderr)
+        return 2
+    paced = {'lockstep': False, 'real_time_factor': ns.real_time_factor}
+    specs = graph(ns.feedback, ns.gui, paced if ns.real_time_factor > 0.0 else None)
     stop = _Stop()
     previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
     children: list[tuple[str, subprocess.Popen]] = []
@@ -242,7 +241,7 @@ def main(args: list[str] | None = None) -> int:
             children.append(('ssarm_record', subprocess.Popen(command, start_new_session=True)))
             time.sleep(1.0)  # let the recorder come up before the first message
         watch = Watch(context)
-        executor = make_executor(context)
+        executor = make_executor('events', context)
         executor.add_node(watch.node)
         if ns.in_process:
             nodes = make_nodes(specs, context)

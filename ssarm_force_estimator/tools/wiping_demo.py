@@ -20,8 +20,9 @@ from typing import Any
 
 import numpy as np
 
+from ssarm_force_estimator.node_runtime import make_executor
 from ssarm_force_estimator.resources import config_dir
-from ssarm_force_estimator.tools.bringup import graph, make_executor, make_nodes
+from ssarm_force_estimator.tools.bringup import graph, make_nodes
 
 DEFAULT_OUTPUT = Path('results') / 'wiping_demo'
 PAPER_ERROR_PERCENT = 4.15
@@ -129,7 +130,7 @@ def run_case(feedback: str, mode: str = 'admittance', max_sim_time: float = 40.0
                       impedance_overrides={'mode': mode, **(impedance_overrides or {})})
         watcher = collector(context, trace)
         nodes = [watcher, *make_nodes(specs, context)]
-        executor = make_executor(context)
+        executor = make_executor('events', context)
         for node in nodes:
             executor.add_node(node)
         end_at = None

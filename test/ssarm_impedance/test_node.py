@@ -13,7 +13,8 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from ssarm_force_estimator.tools.bringup import graph, make_executor, make_nodes
+from ssarm_force_estimator.node_runtime import make_executor
+from ssarm_force_estimator.tools.bringup import graph, make_nodes
 
 # A short task: 6 cm strokes, approach from 1 cm.
 SHORT = {'wipe.start': [0.45, -0.03], 'wipe.end': [0.45, 0.03], 'approach.height': 0.01,
@@ -75,7 +76,7 @@ def start(ros_context):
                  if estimator or s.name != 'ssarm_estimator']
         nodes = make_nodes(specs, ros_context)
         probe = Probe(ros_context, relay)
-        executor = make_executor(ros_context)
+        executor = make_executor('events', ros_context)
         for node in (*nodes, probe):
             executor.add_node(node)
         created.append((executor, [*nodes, probe]))

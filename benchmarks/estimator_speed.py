@@ -17,35 +17,19 @@ import warnings
 import numpy as np
 
 from ssarm_force_estimator.estimation import METHODS, EstimatorConfig, make_estimator
+from ssarm_force_estimator.estimation.paper_sise import Algorithm1
 from ssarm_force_estimator.model import RobotModel
 from ssarm_force_estimator.resources import config_dir, default_urdf_path
 
 
 def literal_algorithm1(ys: np.ndarray, m_bar: np.ndarray, r: float) -> float:
-    """Time Algorithm 1 exactly as printed (numpy, inv/pinv per step); return s per sample."""
+    """Time Algorithm 1 as printed (paper_sise.Algorithm1: numpy, inverses per step) per sample."""
     n = ys.shape[1]
-    a = c = np.eye(n)
-    b = np.hstack([np.diag(m_bar), np.eye(n)])
-    r_w = r_v = r * np.eye(n)
-    x, p = ys[0].copy(), 1e3 * np.eye(n)
+    algorithm = Algorithm1(np.asarray(m_bar, dtype=float), np.full(n, r), np.full(n, r))
+    algorithm.start(ys[0])
     start = time.perf_counter()
-    for k in range(len(ys) - 1):
-        o = c @ p @ c.T + c @ r_w @ c.T + r_v
-        o_inv = np.linalg.inv(o)
-        h = np.linalg.pinv(b.T @ c.T @ o_inv @ c @ b) @ b.T @ c.T @ o_inv
-        p_u = h @ o @ h.T
-        p_ux = -h @ c @ a @ p
-        q = np.block([[p, p_ux.T], [p_ux, p_u]])
-        ab = np.hstack([a, b])
-        c0 = np.hstack([c, np.zeros_like(b)])
-        s = ab @ q @ ab.T
-        t = ab @ q @ c0.T
-        u_mat = c0 @ q @ c0.T + r_v
-        gain = t @ np.linalg.inv(u_mat)
-        u_hat = h @ (ys[k + 1] - c @ a @ x)
-        x = a @ x + b @ u_hat + gain @ (ys[k] - c @ x)
-        p = s - gain @ u_mat.T + r_w
-        p = 0.5 * (p + p.T)
+    for y in ys[1:]:
+        algorithm.step(y)
     return (time.perf_counter() - start) / (len(ys) - 1)
 
 

@@ -48,11 +48,13 @@ class KalmanEstimator(Estimator):
             k0 = 1
         force, p = self._force, self._p
         r_diag = np.diag(variance)
+        q_eye = q_f * eye
+        solve = np.linalg.solve
         for k in range(k0, count):
             g = g_all[k]
-            p_prior = p + q_f * eye
+            p_prior = p + q_eye
             pg = p_prior @ g.T                                   # m x n
-            gain = np.linalg.solve(g @ pg + r_diag, pg.T).T      # P- G^T (G P- G^T + R)^-1
+            gain = solve(g @ pg + r_diag, pg.T).T                # P- G^T (G P- G^T + R)^-1
             force = force + gain @ (rho[k] - g @ force)
             p = p_prior - gain @ pg.T
             p = 0.5 * (p + p.T)

@@ -67,7 +67,10 @@ def graph(feedback: str = 'estimated', gui: bool = False,
     def files(*names: str) -> list[Path]:
         return [folder / name for name in names if (folder / name).is_file()]
 
-    sim = {'scenario': 'wiping', 'lockstep': True, 'real_time_factor': 0.0}
+    # The estimator and the controller read /joint_states: the first step waits for both to
+    # be matched (and for the command publisher), so no answer is lost to discovery.
+    sim = {'scenario': 'wiping', 'lockstep': True, 'real_time_factor': 0.0,
+           'wait_for_subscribers': 2}
     if gui:
         sim['gui'] = True
     return [

@@ -19,6 +19,7 @@ import math
 import numpy as np
 
 from ssarm_force_estimator.model import RobotModel
+from ssarm_force_estimator.model.spatial import cross
 
 
 @dataclass(frozen=True)
@@ -51,13 +52,6 @@ class IkResult:
     tilt: float = field(default=0.0)  # angle between tool axis and the pointing direction [rad]
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b for a of shape (..., 3) and b of shape (3,); faster than np.cross on tiny arrays."""
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[..., 0] = a[..., 1] * b[2] - a[..., 2] * b[1]
-    out[..., 1] = a[..., 2] * b[0] - a[..., 0] * b[2]
-    out[..., 2] = a[..., 0] * b[1] - a[..., 1] * b[0]
-    return out
 
 
 class PositionIK:
@@ -99,7 +93,7 @@ class PositionIK:
                             jac_ang: np.ndarray) -> np.ndarray:
         cfg = self.config
         # d a / d q_i = w_i x a for a revolute joint with world axis w_i.
-        da = _cross(jac_ang.T, axis)                      # (n, 3)
+        da = cross(jac_ang.T, axis)                      # (n, 3)
         grad = cfg.orientation_weight * (da @ (axis - self._pointing))
         if self._rest is not None:
             grad = grad + cfg.rest_weight * (q - self._rest)
@@ -148,7 +142,7 @@ class PositionIK:
             limited |= bool(np.any(q_new != unclamped))
             # First-order prediction of the new tool position and axis (exact to O(dq^2)).
             position = position + jl @ (q_new - q)
-            axis = axis + _cross(ja @ (q_new - q), axis)
+            axis = axis + cross(ja @ (q_new - q), axis)
             q = q_new
             done += 1
         tilt = float(np.arccos(np.clip(axis @ self._pointing / np.linalg.norm(axis), -1.0, 1.0)))

@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from ssarm_force_estimator.model import RobotModel
+from ssarm_force_estimator.model.spatial import cross
 
 
 class Regressor:
@@ -48,10 +49,10 @@ class Regressor:
         out = np.zeros((*batch, n, n, 4))
         # Column "mass of link k" at joint i: -z_i . ((o_k - o_i) x g) for revolute i <= k.
         lever = origins[..., None, :, :] - origins[..., :, None, :]      # [i, k] = o_k - o_i
-        cross = np.cross(lever, g)
-        out[..., 0] = -np.einsum('...ia,...ika->...ik', axes, cross)
+        lever_g = cross(lever, g)
+        out[..., 0] = -np.einsum('...ia,...ika->...ik', axes, lever_g)
         # Columns "m c_j of link k": -z_i . ((R_k e_j) x g).
-        rg = np.cross(np.swapaxes(rotations, -1, -2), g)                 # [k, j] = R_k e_j x g
+        rg = cross(np.swapaxes(rotations, -1, -2), g)                 # [k, j] = R_k e_j x g
         out[..., 1:] = -np.einsum('...ia,...kja->...ikj', axes, rg)
         prismatic = model.prismatic
         if prismatic.any():

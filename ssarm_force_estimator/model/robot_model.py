@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ssarm_force_estimator.model.spatial import skew
+from ssarm_force_estimator.model.spatial import cross, skew
 from ssarm_force_estimator.model.urdf import (
     MOVING_JOINT_TYPES,
     Inertial,
@@ -266,16 +266,6 @@ class RobotModel:
         total_moment = (_reverse_cumsum(moments + cross(origins + r, forces))
                         - cross(origins, total_force))
         return np.einsum('...ka,...ka->...k', z, np.where(revolute, total_moment, total_force))
-
-
-_LEVI_CIVITA = np.zeros((3, 3, 3))
-_LEVI_CIVITA[0, 1, 2] = _LEVI_CIVITA[1, 2, 0] = _LEVI_CIVITA[2, 0, 1] = 1.0
-_LEVI_CIVITA[0, 2, 1] = _LEVI_CIVITA[2, 1, 0] = _LEVI_CIVITA[1, 0, 2] = -1.0
-
-
-def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Return the cross products of 3-vectors (broadcast), several times faster than np.cross."""
-    return np.einsum('ijk,...j,...k->...i', _LEVI_CIVITA, a, b)
 
 
 def _shift(values: np.ndarray) -> np.ndarray:

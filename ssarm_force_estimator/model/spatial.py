@@ -4,6 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 
+_LEVI_CIVITA = np.zeros((3, 3, 3))
+_LEVI_CIVITA[0, 1, 2] = _LEVI_CIVITA[1, 2, 0] = _LEVI_CIVITA[2, 0, 1] = 1.0
+_LEVI_CIVITA[0, 2, 1] = _LEVI_CIVITA[2, 1, 0] = _LEVI_CIVITA[1, 0, 2] = -1.0
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Return the cross products of 3-vectors (broadcast), several times faster than np.cross."""
+    return np.einsum('ijk,...j,...k->...i', _LEVI_CIVITA, a, b)
+
 
 def skew(v: np.ndarray) -> np.ndarray:
     """Return the skew-symmetric matrix [v]x of 3-vectors `v` (shape (..., 3) -> (..., 3, 3))."""
@@ -59,5 +68,5 @@ def twist_exp(twist: np.ndarray, angle: float) -> np.ndarray:
     if np.linalg.norm(w) < 1e-12:
         return transform(np.eye(3), v * angle)
     rotation = axis_angle(w, angle)
-    translation = (np.eye(3) - rotation) @ np.cross(w, v) + np.outer(w, w) @ v * angle
+    translation = (np.eye(3) - rotation) @ cross(w, v) + np.outer(w, w) @ v * angle
     return transform(rotation, translation)

@@ -12,8 +12,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
+from ssarm_force_estimator.params_file import read_node_params
 from ssarm_impedance.admittance import AdmittanceGains, InnerLoop, damping_ratio, validate_gains
 from ssarm_impedance.ik import IkConfig
 
@@ -196,13 +196,7 @@ class ImpedanceConfig:
     def from_yaml(cls, path: str | Path, overrides: dict[str, Any] | None = None
                   ) -> ImpedanceConfig:
         """Read the `ssarm_impedance` (or `/**`) section of a ROS 2 params file."""
-        with Path(path).open() as stream:
-            data = yaml.safe_load(stream) or {}
-        merged: dict[str, Any] = {}
-        for key in ('/**', '**', 'ssarm_impedance', '/ssarm_impedance'):
-            section = data.get(key) if isinstance(data, dict) else None
-            if isinstance(section, dict):
-                merged.update(_flatten(section.get('ros__parameters') or {}))
+        merged = _flatten(read_node_params(path, 'ssarm_impedance'))
         merged.update(overrides or {})
         return cls.from_params(merged)
 

@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-import yaml
+from ssarm_force_estimator.params_file import read_node_params
 
 N_JOINTS = 4
 
@@ -257,21 +257,4 @@ def _coerce(key: str, value: Any, default: Any) -> Any:
 
 def read_params_file(path: str | Path) -> dict[str, Any]:
     """Return the flat ros__parameters of a ROS 2 params file (node key `ssarm_sim` or `/**`)."""
-    path = Path(path)
-    with path.open() as stream:
-        data = yaml.safe_load(stream) or {}
-    if not isinstance(data, dict):
-        raise ValueError(f'{path}: not a ROS 2 params file (top level is not a mapping)')
-    merged: dict[str, Any] = {}
-    found = False
-    for node_key in ('/**', '**', 'ssarm_sim', '/ssarm_sim'):
-        section = data.get(node_key)
-        if section is None:
-            continue
-        if not isinstance(section, dict) or not isinstance(section.get('ros__parameters'), dict):
-            raise ValueError(f'{path}: {node_key!r} has no ros__parameters mapping')
-        merged.update(section['ros__parameters'])
-        found = True
-    if not found:
-        raise ValueError(f'{path}: no `ssarm_sim:` or `/**:` section with ros__parameters')
-    return merged
+    return read_node_params(path, 'ssarm_sim')

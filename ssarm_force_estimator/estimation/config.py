@@ -8,7 +8,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-import yaml
+from ssarm_force_estimator.params_file import read_node_params
 
 METHODS = ('sise', 'kalman', 'momentum_observer', 'paper')
 COMPENSATIONS = ('none', 'gravity', 'full')
@@ -110,23 +110,7 @@ class EstimatorConfig:
     def from_yaml(cls, path: str | Path, overrides: Mapping[str, Any] | None = None
                   ) -> EstimatorConfig:
         """Read a ROS 2 params file (`ssarm_estimator:` or `/**:` with `ros__parameters`)."""
-        try:
-            with open(path, encoding='utf-8') as stream:
-                document = yaml.safe_load(stream) or {}
-        except (OSError, yaml.YAMLError) as exc:
-            raise ValueError(f'cannot read estimator params file {path}: {exc}') from exc
-        if not isinstance(document, dict):
-            raise ValueError(f'{path}: expected a mapping of node names')
-        params: dict[str, Any] = {}
-        for node in ('/**', NODE_NAME, '/' + NODE_NAME):
-            section = document.get(node)
-            if isinstance(section, dict):
-                ros = section.get('ros__parameters', {})
-                if not isinstance(ros, dict):
-                    raise ValueError(f'{path}: {node}.ros__parameters must be a mapping')
-                params.update(ros)
-        if not params and not any(k in document for k in ('/**', NODE_NAME, '/' + NODE_NAME)):
-            raise ValueError(f'{path}: no "{NODE_NAME}:" or "/**:" section with ros__parameters')
+        params = read_node_params(path, NODE_NAME)
         params.update(overrides or {})
         return cls.from_dict(params)
 

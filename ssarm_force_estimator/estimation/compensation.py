@@ -58,11 +58,6 @@ class ResidualPipeline:
         """Forget the filter states: the next sample primes them (taken at rest, qdd = 0)."""
         self.state = None
 
-    def _gravity(self, q: np.ndarray, gravity_block: np.ndarray | None) -> np.ndarray:
-        if gravity_block is not None:
-            return gravity_block @ self.regressor.nominal_moments
-        return self.model.gravity_torques(q)
-
     def set_correction_state(self, ly: np.ndarray, ly2: np.ndarray | None,
                              theta: np.ndarray) -> None:
         """Set the filter states of L[Y theta] from those of L[Y] (after theta changed)."""
@@ -95,26 +90,21 @@ class ResidualPipeline:
         st = self.state if not fresh else {}
         frames = model.joint_frames(q)   # one walk of the chain for every model term below
         jac = model.jacobian(q, frames)
-        gravity_block = None
-        needs_g = self.compensation == 'gravity' or self.form == 'momentum'
         use_regressor = self.regressor is not None and self.size > 0 and (
             keep_regressor or bool(theta.any()))
-        uses_gravity_term = use_regressor and 'gravity' in self.regressor.terms
-        if uses_gravity_term or (needs_g and self.regressor is not None):
-            gravity_block = self.regressor.gravity_regressor(q)
         qd_prev = qd[0] if fresh else st['qd']
         qdd_raw = (qd - np.concatenate([qd_prev[None], qd[:-1]])) / dt[:, None]
         ly = None
         new_state: dict[str, np.ndarray] = {}
         if use_regressor:
-            y = self.regressor(q, qd, gravity_block if uses_gravity_term else None, qdd_raw)
-            if keep_regressor:
+            if keep_regressor:   # a fit collects samples: the whole regressor is needed
+                y = self.regressor(q, qd, None, qdd_raw)
                 ly_prev = st['ly'] if not fresh and 'ly' in st else y[0]
                 ly = lowpass(y, alpha, ly_prev)
                 correction = ly @ theta
                 new_state['ly'] = ly[-1].copy()
             else:
-                yt = y @ theta
+                yt = self.regressor.correction(q, qd, qdd_raw, theta, frames)
                 correction = lowpass(yt, alpha, st['lyt'] if 'lyt' in st else yt[0])
             new_state['lyt'] = correction[-1].copy()
         else:
@@ -131,7 +121,7 @@ class ResidualPipeline:
             else:
                 model_tau = qdd_raw * self.m_bar
                 if self.compensation == 'gravity':
-                    model_tau = model_tau + self._gravity(q, gravity_block)
+                    model_tau = model_tau + model.gravity_torques(q, frames)
             x = model_tau - tau
             residual = lowpass(x, alpha, x[0] if fresh else st['r'])
             new_state['r'] = residual[-1].copy()
@@ -139,7 +129,7 @@ class ResidualPipeline:
             mass = model.mass_matrix(q, frames)
             momentum = np.einsum('kij,kj->ki', mass, qd)
             bias = model.rnea(q, qd, np.zeros_like(qd), frames=frames)   # C qd + G
-            grav = self._gravity(q, gravity_block)
+            grav = model.gravity_torques(q, frames)
             mass_prev = mass[0] if fresh else st['mass']
             mass_dot = (mass - np.concatenate([mass_prev[None], mass[:-1]])) / dt[:, None, None]
             ct_qd = np.einsum('kij,kj->ki', mass_dot, qd) - (bias - grav)

@@ -15,6 +15,7 @@ import numpy as np
 
 from ssarm_force_estimator.estimation.compensation import Signals
 from ssarm_force_estimator.estimation.estimator import Estimator
+from ssarm_force_estimator.estimation.kernels import random_walk_kalman
 from ssarm_force_estimator.estimation.projection import damping, dls, input_matrix
 
 NOMINAL_DT = 1e-3
@@ -38,7 +39,6 @@ class KalmanEstimator(Estimator):
         count = stop - start
         out = np.empty((count, self.m))
         k0 = 0
-        eye = np.eye(self.m)
         if not self._started:
             f0, gain, _ = dls(g_all[:1], rho[:1], r_inv, self.config.singular_threshold)
             self._force = f0[0]
@@ -46,19 +46,10 @@ class KalmanEstimator(Estimator):
             out[0] = self._force
             self._started = True
             k0 = 1
-        force, p = self._force, self._p
-        r_diag = np.diag(variance)
-        q_eye = q_f * eye
-        solve = np.linalg.solve
-        for k in range(k0, count):
-            g = g_all[k]
-            p_prior = p + q_eye
-            pg = p_prior @ g.T                                   # m x n
-            gain = solve(g @ pg + r_diag, pg.T).T                # P- G^T (G P- G^T + R)^-1
-            force = force + gain @ (rho[k] - g @ force)
-            p = p_prior - gain @ pg.T
-            p = 0.5 * (p + p.T)
-            out[k] = force
-        self._force, self._p = force, p
+        forces, self._force, self._p = random_walk_kalman(
+            np.ascontiguousarray(g_all[k0:]), np.ascontiguousarray(rho[k0:]),
+            np.ascontiguousarray(variance, dtype=float), float(q_f), self._force, self._p)
+        out[k0:] = forces
+        p = self._p
         self._last_cov = p
         return out, singular

@@ -3,6 +3,7 @@
 Every method takes joint arrays of shape (n,) or (..., n) and returns results with the same leading
 (batch) dimensions, so the same code serves one sample in a 1 kHz node and a whole bag offline.
 Frames: everything is expressed in the base link's frame; the tip Jacobian is [linear; angular].
+The chain recursions (frames, Jacobian, RNEA) are compiled loops in model.kernels.
 """
 
 from __future__ import annotations
@@ -12,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ssarm_force_estimator.model.spatial import cross, skew
+from ssarm_force_estimator.model import kernels
+from ssarm_force_estimator.model.spatial import cross
 from ssarm_force_estimator.model.urdf import (
     MOVING_JOINT_TYPES,
     Inertial,
@@ -87,10 +89,8 @@ class RobotModel:
         self.upper = np.array([j.upper for j in moving])
         self.velocity_limits = np.array([j.velocity for j in moving])
         self.effort_limits = np.array([j.effort for j in moving])
-        self.axes = np.array([j.axis for j in moving])
+        self.axes = np.array([j.axis for j in moving], dtype=float)
         self.prismatic = np.array([j.type == 'prismatic' for j in moving])
-        self._k = skew(self.axes)
-        self._k2 = self._k @ self._k
         # _lower[k, j]: joint j moves body k (j <= k).
         self._lower = np.tril(np.ones((self.n, self.n)))
         # Fixed transform from the previous moving joint's frame (the base for the first) to
@@ -106,6 +106,9 @@ class RobotModel:
                 self.offsets[index] = accumulated
                 accumulated = np.eye(4)
         self.tip_offset = accumulated
+        self._offset_rotations = np.ascontiguousarray(self.offsets[:, :3, :3])
+        self._offset_positions = np.ascontiguousarray(self.offsets[:, :3, 3])
+        self._tip_position = np.ascontiguousarray(self.tip_offset[:3, 3])
         # Lumped body of each moving joint: its child link plus everything rigidly attached.
         bodies = []
         for i, joint in enumerate(moving):
@@ -116,6 +119,11 @@ class RobotModel:
         self.masses = np.array([b.mass for b in bodies])
         self.coms = np.array([b.com for b in bodies])
         self.inertias = np.array([b.inertia for b in bodies])
+        # The same bodies as parameters that enter RNEA linearly (see newton_euler).
+        self._moments = self.masses[:, None] * self.coms
+        self._origin_inertias = self.inertias + self.masses[:, None, None] * (
+            np.einsum('ka,ka->k', self.coms, self.coms)[:, None, None] * np.eye(3)
+            - np.einsum('ka,kb->kab', self.coms, self.coms))
 
     def _collect(self, link: str, pose: np.ndarray, stop_joint: str | None,
                  chain_links: set[str], parts: list[tuple[Inertial, np.ndarray]]) -> None:
@@ -147,22 +155,11 @@ class RobotModel:
         if q.shape[-1] != self.n:
             raise ValueError(f'expected {self.n} joint values, got shape {q.shape}')
         batch = q.shape[:-1]
-        rotations = np.empty((*batch, self.n, 3, 3))
-        origins = np.empty((*batch, self.n, 3))
-        # Rodrigues per joint, R = I + sin(q) K + (1 - cos(q)) K^2, for all joints at once.
-        sin = np.where(self.prismatic, 0.0, np.sin(q))[..., None, None]
-        vers = np.where(self.prismatic, 0.0, 1.0 - np.cos(q))[..., None, None]
-        # Each joint's fixed offset rotation followed by its own motion, all joints in one go.
-        steps = self.offsets[:, :3, :3] @ (np.eye(3) + sin * self._k + vers * self._k2)
-        rot = np.eye(3)
-        pos = np.zeros(3)
-        for i in range(self.n):
-            pos = pos + rot @ self.offsets[i, :3, 3]
-            rot = rot @ steps[..., i, :, :]
-            if self.prismatic[i]:
-                pos = pos + (rot @ self.axes[i]) * q[..., i, None]
-            rotations[..., i, :, :] = rot
-            origins[..., i, :] = pos
+        rotations, origins = kernels.chain_frames(
+            np.ascontiguousarray(q.reshape(-1, self.n)), self._offset_rotations,
+            self._offset_positions, self.axes, self.prismatic)
+        rotations = rotations.reshape(*batch, self.n, 3, 3)
+        origins = origins.reshape(*batch, self.n, 3)
         return rotations, origins
 
     def fk(self, q: np.ndarray) -> np.ndarray:
@@ -181,26 +178,24 @@ class RobotModel:
     def _axes_world(self, rotations: np.ndarray) -> np.ndarray:
         return np.einsum('...kij,kj->...ki', rotations, self.axes)
 
-    def _tip_jacobian(self, rotations: np.ndarray, origins: np.ndarray,
-                      tip: np.ndarray) -> np.ndarray:
-        z = self._axes_world(rotations)
-        jac = np.empty((*z.shape[:-2], 6, self.n))
-        lin = np.where(self.prismatic[:, None], z, cross(z, tip[..., None, :] - origins))
-        jac[..., :3, :] = np.swapaxes(lin, -1, -2)
-        jac[..., 3:, :] = np.swapaxes(np.where(self.prismatic[:, None], 0.0, z), -1, -2)
-        return jac
+    def _tip_jacobian(self, rotations: np.ndarray, origins: np.ndarray) -> np.ndarray:
+        batch = origins.shape[:-2]
+        jac = kernels.tip_jacobian(
+            np.ascontiguousarray(rotations.reshape(-1, self.n, 3, 3)),
+            np.ascontiguousarray(origins.reshape(-1, self.n, 3)), self.axes, self.prismatic,
+            self._tip_position)
+        return jac.reshape(*batch, 6, self.n)
 
     def jacobian(self, q: np.ndarray, frames: Frames | None = None) -> np.ndarray:
         """Return the tip's geometric Jacobian (..., 6, n): rows [v; w] in the base frame."""
         rotations, origins = frames if frames is not None else self.joint_frames(q)
-        tip = origins[..., -1, :] + rotations[..., -1, :, :] @ self.tip_offset[:3, 3]
-        return self._tip_jacobian(rotations, origins, tip)
+        return self._tip_jacobian(rotations, origins)
 
     def fk_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Return the tip pose (..., 4, 4) and Jacobian (..., 6, n) from one chain pass."""
         rotations, origins = self.joint_frames(q)
         pose = self._tip_pose(rotations, origins)
-        return pose, self._tip_jacobian(rotations, origins, pose[..., :3, 3])
+        return pose, self._tip_jacobian(rotations, origins)
 
     # --- dynamics ---------------------------------------------------------------------------
 
@@ -220,61 +215,53 @@ class RobotModel:
         return lin, ang, rotations
 
     def mass_matrix(self, q: np.ndarray, frames: Frames | None = None) -> np.ndarray:
-        """Return the joint-space inertia matrix M(q) (..., n, n)."""
-        lin, ang, rotations = self.com_jacobians(q, frames)
-        inertia_world = rotations @ self.inertias @ np.swapaxes(rotations, -1, -2)
-        m = np.einsum('k,...kai,...kaj->...ij', self.masses, lin, lin)
-        m += np.einsum('...kai,...kab,...kbj->...ij', ang, inertia_world, ang)
+        """Return the joint-space inertia matrix M(q) (..., n, n): column j = RNEA(q, 0, e_j)."""
+        rotations, origins = frames if frames is not None else self.joint_frames(q)
+        n = self.n
+        batch = origins.shape[:-2]
+        rot = np.repeat(rotations.reshape(-1, n, 3, 3), n, axis=0)
+        org = np.repeat(origins.reshape(-1, n, 3), n, axis=0)
+        unit = np.tile(np.eye(n), (rot.shape[0] // n, 1))
+        columns = self.rnea(None, np.zeros_like(unit), unit, gravity=False, frames=(rot, org))
+        m = np.swapaxes(columns.reshape(*batch, n, n), -1, -2)
         return 0.5 * (m + np.swapaxes(m, -1, -2))
 
     def gravity_torques(self, q: np.ndarray, frames: Frames | None = None) -> np.ndarray:
         """Return G(q) (..., n): the joint torques that hold the chain still against gravity."""
-        lin, _, _ = self.com_jacobians(q, frames)
-        return -np.einsum('k,...kai,a->...i', self.masses, lin, self.gravity)
+        rotations, origins = frames if frames is not None else self.joint_frames(q)
+        zeros = np.zeros(origins.shape[:-1])
+        return self.rnea(None, zeros, zeros, frames=(rotations, origins))
 
     def rnea(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, gravity: bool = True,
              frames: Frames | None = None) -> np.ndarray:
-        """Return tau = M(q) qdd + C(q, qd) qd + G(q) by recursive Newton-Euler.
+        """Return tau = M(q) qdd + C(q, qd) qd + G(q) by recursive Newton-Euler."""
+        return self.newton_euler(q, qd, qdd, self.masses, self._moments, self._origin_inertias,
+                                 gravity, frames)
 
-        The recursions are prefix sums over the chain (base frame), so they run as a handful of
-        array operations over all joints at once rather than a Python loop per joint.
+    def newton_euler(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, masses: np.ndarray,
+                     moments: np.ndarray, origin_inertias: np.ndarray, gravity: bool = True,
+                     frames: Frames | None = None) -> np.ndarray:
+        """Return the RNEA torques of the chain with other inertial parameters per body.
+
+        masses (n,), first moments m c (n, 3) and rotational inertias about each joint frame's
+        origin (n, 3, 3), all in the joint frames (`inertial_parameters` gives the nominal
+        ones). The torque is linear in them, so a parameter correction runs through here too.
         """
-        qd = np.asarray(qd, dtype=float)[..., None]
-        qdd = np.asarray(qdd, dtype=float)[..., None]
         rotations, origins = frames if frames is not None else self.joint_frames(q)
-        z = self._axes_world(rotations)
-        revolute = ~self.prismatic[:, None]
-        zr = np.where(revolute, z, 0.0)
-        zp = np.where(revolute, 0.0, z)
-        # Forward: angular velocity and acceleration of each body, acceleration of each origin.
-        w = np.cumsum(zr * qd, axis=-2)
-        w_prev = _shift(w)
-        dw = np.cumsum(zr * qdd + cross(w_prev, zr) * qd, axis=-2)
-        dw_prev = _shift(dw)
-        d = origins - _shift(origins)
+        qd = np.asarray(qd, dtype=float)
+        qdd = np.asarray(qdd, dtype=float)
+        batch = origins.shape[:-2]
+        shape = (*batch, self.n)
         base = -self.gravity if gravity else np.zeros(3)
-        acc = base + np.cumsum(cross(dw_prev, d) + cross(w_prev, cross(w_prev, d))
-                               + zp * qdd + 2.0 * cross(w_prev, zp) * qd, axis=-2)
-        r = np.einsum('...kij,kj->...ki', rotations, self.coms)
-        acc_com = acc + cross(dw, r) + cross(w, cross(w, r))
-        inertia = rotations @ self.inertias @ np.swapaxes(rotations, -1, -2)
-        forces = self.masses[:, None] * acc_com
-        moments = (np.einsum('...kab,...kb->...ka', inertia, dw)
-                   + cross(w, np.einsum('...kab,...kb->...ka', inertia, w)))
-        # Backward: the wrench that the distal bodies need, about each joint's origin.
-        total_force = _reverse_cumsum(forces)
-        total_moment = (_reverse_cumsum(moments + cross(origins + r, forces))
-                        - cross(origins, total_force))
-        return np.einsum('...ka,...ka->...k', z, np.where(revolute, total_moment, total_force))
+        tau = kernels.newton_euler(
+            np.ascontiguousarray(rotations.reshape(-1, self.n, 3, 3)),
+            np.ascontiguousarray(origins.reshape(-1, self.n, 3)),
+            np.ascontiguousarray(np.broadcast_to(qd, shape).reshape(-1, self.n)),
+            np.ascontiguousarray(np.broadcast_to(qdd, shape).reshape(-1, self.n)),
+            self.axes, self.prismatic, np.asarray(masses, dtype=float),
+            np.asarray(moments, dtype=float), np.asarray(origin_inertias, dtype=float), base)
+        return tau.reshape(shape)
 
-
-def _shift(values: np.ndarray) -> np.ndarray:
-    """Return values moved one joint down the chain (..., n, 3), zero for the first joint."""
-    out = np.zeros_like(values)
-    out[..., 1:, :] = values[..., :-1, :]
-    return out
-
-
-def _reverse_cumsum(values: np.ndarray) -> np.ndarray:
-    """Return sums over each joint and the joints after it (..., n, 3)."""
-    return np.flip(np.cumsum(np.flip(values, axis=-2), axis=-2), axis=-2)
+    def inertial_parameters(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return the nominal (masses, first moments, inertias about the joint origins)."""
+        return self.masses.copy(), self._moments.copy(), self._origin_inertias.copy()

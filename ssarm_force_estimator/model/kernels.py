@@ -1,0 +1,222 @@
+"""Compiled (numba) chain recursions: joint frames, tip Jacobian and recursive Newton-Euler.
+
+Each kernel loops over samples (N, n) and, inside, over the joints of the chain, all in the
+base frame. A recursion over joints is inherently sequential; in numpy it costs a few dozen
+small-array calls per sample whatever the batch (85-105 us for one RNEA sample), compiled it
+costs about a microsecond. RobotModel calls these for every batch size, so one sample in a
+1 kHz node and a whole bag offline run the same code. `cache=True` keeps the machine code in
+`__pycache__`: only the first run on a machine compiles (a few seconds).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+
+@numba.njit(cache=True)
+def chain_frames(q: np.ndarray, offset_rotations: np.ndarray, offset_positions: np.ndarray,
+                 axes: np.ndarray, prismatic: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Return the joint frames' rotations (N, n, 3, 3) and origins (N, n, 3) for q (N, n).
+
+    Joint i's frame is the previous one composed with the fixed offset (rotation, position) and
+    the joint's own motion: a Rodrigues rotation about `axes[i]` or a translation along it.
+    """
+    count, n = q.shape
+    rotations = np.empty((count, n, 3, 3))
+    origins = np.empty((count, n, 3))
+    step = np.empty((3, 3))
+    local = np.empty((3, 3))
+    for s in range(count):
+        rot = np.eye(3)
+        pos = np.zeros(3)
+        for i in range(n):
+            for a in range(3):
+                acc = 0.0
+                for b in range(3):
+                    acc += rot[a, b] * offset_positions[i, b]
+                pos[a] += acc
+            kx, ky, kz = axes[i, 0], axes[i, 1], axes[i, 2]
+            if prismatic[i]:
+                sn, vr = 0.0, 0.0
+            else:
+                sn, vr = np.sin(q[s, i]), 1.0 - np.cos(q[s, i])
+            # R = I + sin K + (1 - cos) K^2 with K the cross-product matrix of the axis.
+            local[0, 0] = 1.0 - vr * (ky * ky + kz * kz)
+            local[0, 1] = -sn * kz + vr * kx * ky
+            local[0, 2] = sn * ky + vr * kx * kz
+            local[1, 0] = sn * kz + vr * kx * ky
+            local[1, 1] = 1.0 - vr * (kx * kx + kz * kz)
+            local[1, 2] = -sn * kx + vr * ky * kz
+            local[2, 0] = -sn * ky + vr * kx * kz
+            local[2, 1] = sn * kx + vr * ky * kz
+            local[2, 2] = 1.0 - vr * (kx * kx + ky * ky)
+            for a in range(3):
+                for b in range(3):
+                    acc = 0.0
+                    for c in range(3):
+                        acc += offset_rotations[i, a, c] * local[c, b]
+                    step[a, b] = acc
+            new = np.empty((3, 3))
+            for a in range(3):
+                for b in range(3):
+                    acc = 0.0
+                    for c in range(3):
+                        acc += rot[a, c] * step[c, b]
+                    new[a, b] = acc
+            rot = new
+            if prismatic[i]:
+                for a in range(3):
+                    acc = 0.0
+                    for b in range(3):
+                        acc += rot[a, b] * axes[i, b]
+                    pos[a] += acc * q[s, i]
+            rotations[s, i] = rot
+            origins[s, i] = pos
+    return rotations, origins
+
+
+@numba.njit(cache=True)
+def _cross(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    out[0] = a[1] * b[2] - a[2] * b[1]
+    out[1] = a[2] * b[0] - a[0] * b[2]
+    out[2] = a[0] * b[1] - a[1] * b[0]
+
+
+@numba.njit(cache=True)
+def _rotate(rot: np.ndarray, v: np.ndarray, out: np.ndarray) -> None:
+    for a in range(3):
+        out[a] = rot[a, 0] * v[0] + rot[a, 1] * v[1] + rot[a, 2] * v[2]
+
+
+@numba.njit(cache=True)
+def tip_jacobian(rotations: np.ndarray, origins: np.ndarray, axes: np.ndarray,
+                 prismatic: np.ndarray, tip_position: np.ndarray) -> np.ndarray:
+    """Return the geometric Jacobian (N, 6, n), rows [v; w], of a point of the last body.
+
+    `tip_position` (3,) is that point in the last joint's frame.
+    """
+    count, n = origins.shape[0], origins.shape[1]
+    jac = np.zeros((count, 6, n))
+    z = np.empty(3)
+    tip = np.empty(3)
+    lever = np.empty(3)
+    lin = np.empty(3)
+    for s in range(count):
+        _rotate(rotations[s, n - 1], tip_position, tip)
+        for a in range(3):
+            tip[a] += origins[s, n - 1, a]
+        for i in range(n):
+            _rotate(rotations[s, i], axes[i], z)
+            if prismatic[i]:
+                for a in range(3):
+                    jac[s, a, i] = z[a]
+            else:
+                for a in range(3):
+                    lever[a] = tip[a] - origins[s, i, a]
+                _cross(z, lever, lin)
+                for a in range(3):
+                    jac[s, a, i] = lin[a]
+                    jac[s, 3 + a, i] = z[a]
+    return jac
+
+
+@numba.njit(cache=True)
+def newton_euler(rotations: np.ndarray, origins: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
+                 axes: np.ndarray, prismatic: np.ndarray, masses: np.ndarray,
+                 moments: np.ndarray, inertias: np.ndarray, base_acceleration: np.ndarray
+                 ) -> np.ndarray:
+    """Return the joint torques (N, n) that produce qdd at qd: recursive Newton-Euler.
+
+    The bodies are given by inertial parameters that enter linearly, so that a parameter
+    correction (masses may be zero) runs through the same recursion: per body, in its joint's
+    frame, the mass (n,), the first moment m c (n, 3) and the rotational inertia about the
+    joint frame's ORIGIN (n, 3, 3). `base_acceleration` is minus gravity (or zero).
+    Forward pass: body velocities and accelerations; backward pass: the wrench the distal
+    bodies need, about each joint's origin, projected on the joint axis.
+    """
+    count, n = qd.shape
+    tau = np.empty((count, n))
+    z = np.empty((n, 3))
+    w = np.zeros(3)
+    dw = np.zeros(3)
+    acc = np.empty(3)
+    h = np.empty((n, 3))
+    force = np.empty((n, 3))
+    moment = np.empty((n, 3))
+    t1 = np.empty(3)
+    t2 = np.empty(3)
+    t3 = np.empty(3)
+    d = np.empty(3)
+    iw = np.empty(3)
+    idw = np.empty(3)
+    for s in range(count):
+        for a in range(3):
+            w[a] = 0.0
+            dw[a] = 0.0
+            acc[a] = base_acceleration[a]
+        for i in range(n):
+            rot = rotations[s, i]
+            _rotate(rot, axes[i], t1)
+            for a in range(3):
+                z[i, a] = t1[a]
+                d[a] = origins[s, i, a] - (origins[s, i - 1, a] if i > 0 else 0.0)
+            # Origin acceleration from the previous body's motion (w, dw still of body i-1).
+            _cross(dw, d, t1)
+            _cross(w, d, t2)
+            _cross(w, t2, t3)
+            for a in range(3):
+                acc[a] += t1[a] + t3[a]
+            if prismatic[i]:
+                _cross(w, z[i], t1)
+                for a in range(3):
+                    acc[a] += z[i, a] * qdd[s, i] + 2.0 * t1[a] * qd[s, i]
+            else:
+                _cross(w, z[i], t1)
+                for a in range(3):
+                    dw[a] += z[i, a] * qdd[s, i] + t1[a] * qd[s, i]
+                    w[a] += z[i, a] * qd[s, i]
+            # Body i: first moment and inertia (about its origin) in the base frame.
+            _rotate(rot, moments[i], t1)
+            for a in range(3):
+                h[i, a] = t1[a]
+            _cross(w, t1, t2)
+            _cross(w, t2, t3)
+            _cross(dw, t1, t2)
+            for a in range(3):
+                force[i, a] = masses[i] * acc[a] + t2[a] + t3[a]
+            # I_w = R I R^T applied to w and dw, without forming I_w.
+            for a in range(3):
+                t2[a] = rot[0, a] * w[0] + rot[1, a] * w[1] + rot[2, a] * w[2]
+                t3[a] = rot[0, a] * dw[0] + rot[1, a] * dw[1] + rot[2, a] * dw[2]
+            for a in range(3):
+                iw[a] = inertias[i, a, 0] * t2[0] + inertias[i, a, 1] * t2[1] \
+                    + inertias[i, a, 2] * t2[2]
+                idw[a] = inertias[i, a, 0] * t3[0] + inertias[i, a, 1] * t3[1] \
+                    + inertias[i, a, 2] * t3[2]
+            _rotate(rot, iw, t2)
+            _rotate(rot, idw, t3)
+            _cross(w, t2, iw)
+            _cross(t1, acc, idw)
+            for a in range(3):
+                moment[i, a] = t3[a] + iw[a] + idw[a]
+        # Backward: accumulate the distal wrench, moments about each joint's origin.
+        total_f = np.zeros(3)
+        total_m = np.zeros(3)
+        for i in range(n - 1, -1, -1):
+            if i < n - 1:
+                # Move the accumulated moment from origin i+1 to origin i.
+                for a in range(3):
+                    d[a] = origins[s, i + 1, a] - origins[s, i, a]
+                _cross(d, total_f, t1)
+                for a in range(3):
+                    total_m[a] += t1[a]
+            for a in range(3):
+                total_f[a] += force[i, a]
+                total_m[a] += moment[i, a]
+            if prismatic[i]:
+                tau[s, i] = z[i, 0] * total_f[0] + z[i, 1] * total_f[1] + z[i, 2] * total_f[2]
+            else:
+                tau[s, i] = z[i, 0] * total_m[0] + z[i, 1] * total_m[1] + z[i, 2] * total_m[2]
+    return tau

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ssarm_force_estimator.estimation import kernels
 from ssarm_force_estimator.model import RobotModel
 from ssarm_force_estimator.model.spatial import cross
 
@@ -106,49 +107,33 @@ class Regressor:
         return np.concatenate(blocks, axis=-1)
 
 
+    def correction_terms(self, theta: np.ndarray | None) -> tuple:
+        """Return theta split per term for kernels.model_correction (zeros where absent)."""
+        n = self.model.n
+        parts = {'offset': np.zeros(n), 'gravity': np.zeros(4 * n), 'inertia': np.zeros(n),
+                 'viscous': np.zeros(n), 'coulomb': np.zeros(n), 'stribeck': np.zeros(n)}
+        if theta is not None:
+            start = 0
+            for term in self.terms:
+                size = parts[term].size
+                parts[term] = np.array(theta[start:start + size], dtype=float)
+                start += size
+        gravity = parts['gravity'].reshape(n, 4)
+        return (parts['offset'], np.ascontiguousarray(gravity[:, 0]),
+                np.ascontiguousarray(gravity[:, 1:]), parts['inertia'], parts['viscous'],
+                parts['coulomb'], parts['stribeck'], float(self.coulomb_velocity),
+                float(self.stribeck_velocity))
+
     def correction(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, theta: np.ndarray,
                    frames: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
-        """Return Y(q, qd, qdd) theta (..., n) without forming Y.
-
-        The gravity and inertia terms are parameter corrections of the bodies and run through
-        the model's Newton-Euler recursion (linear in the parameters): gravity with the first
-        moment corrections at rest, inertia with each body scaled by its theta at (qd = 0, qdd)
-        without gravity, which is sum_k theta_k M_k(q) qdd. Equal to `self(...) @ theta`.
-        """
+        """Return Y(q, qd, qdd) theta (N, n) without forming Y (equal to `self(...) @ theta`)."""
         model = self.model
-        n = model.n
-        q = np.asarray(q, dtype=float)
-        qd = np.asarray(qd, dtype=float)
-        frames = frames if frames is not None else model.joint_frames(q)
-        out = np.zeros(q.shape)
-        start = 0
-        masses, moments, inertias = model.inertial_parameters()
-        for term in self.terms:
-            size = 4 * n if term == 'gravity' else n
-            part = theta[start:start + size]
-            start += size
-            if not part.any():
-                continue
-            if term == 'offset':
-                out += part
-            elif term == 'gravity':
-                delta = part.reshape(n, 4)
-                zeros = np.zeros_like(qd)
-                out += model.newton_euler(q, zeros, zeros, delta[:, 0], delta[:, 1:],
-                                          np.zeros((n, 3, 3)), True, frames)
-            elif term == 'inertia':
-                acc = np.zeros_like(qd) if qdd is None else np.asarray(qdd, dtype=float)
-                out += model.newton_euler(q, np.zeros_like(qd), acc, part * masses,
-                                          part[:, None] * moments,
-                                          part[:, None, None] * inertias, False, frames)
-            elif term == 'viscous':
-                out += part * qd
-            elif term == 'coulomb':
-                out += part * np.tanh(qd / self.coulomb_velocity)
-            elif term == 'stribeck':
-                out += part * (np.tanh(qd / self.coulomb_velocity)
-                               * np.exp(-(qd / self.stribeck_velocity) ** 2))
-        return out
+        rotations, origins = frames if frames is not None else model.joint_frames(q)
+        qd = np.ascontiguousarray(qd, dtype=float)
+        qdd = np.zeros_like(qd) if qdd is None else np.ascontiguousarray(qdd, dtype=float)
+        return kernels.model_correction(
+            np.ascontiguousarray(rotations), np.ascontiguousarray(origins), qd, qdd,
+            model.axes, model.prismatic, model.kernel_bodies(), self.correction_terms(theta))
 
 
 class LeastSquares:

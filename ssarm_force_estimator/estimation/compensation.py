@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ssarm_force_estimator.estimation import kernels
 from ssarm_force_estimator.estimation.calibration import Regressor
 from ssarm_force_estimator.estimation.filters import derivative, lowpass, lowpass_alpha
 from ssarm_force_estimator.model import RobotModel
@@ -52,19 +53,30 @@ class ResidualPipeline:
         self.regressor = regressor
         self.size = regressor.size if regressor is not None else 0
         self.state: dict[str, np.ndarray] | None = None
+        self._chain = model.kernel_chain()
+        if self.regressor is None:
+            self.regressor = Regressor(model, (), 1.0)
+        self.reset()
         self.keep_acceleration = False   # filter qdd too (only the paper's eq. 10 needs it)
 
     def reset(self) -> None:
         """Forget the filter states: the next sample primes them (taken at rest, qdd = 0)."""
         self.state = None
+        # The compiled acceleration-form pipeline's filter states (kernels.acceleration_residual)
+        self.kernel_state = np.zeros((6, self.model.n))
+        self.kernel_primed = np.zeros(6, dtype=bool)
 
     def set_correction_state(self, ly: np.ndarray, ly2: np.ndarray | None,
                              theta: np.ndarray) -> None:
         """Set the filter states of L[Y theta] from those of L[Y] (after theta changed)."""
         if self.state is not None:
             self.state['lyt'] = ly @ theta
+            self.kernel_state[3] = self.state['lyt']
+            self.kernel_primed[3] = True
             if ly2 is not None:
                 self.state['c2'] = ly2 @ theta
+                self.kernel_state[4] = self.state['c2']
+                self.kernel_primed[4] = True
 
     def regressor_states(self) -> tuple[np.ndarray | None, np.ndarray | None]:
         """Return the filter states of L[Y] (first and second section), if tracked."""
@@ -88,10 +100,13 @@ class ResidualPipeline:
             dt[0] = 1.0
             alpha[0] = 1.0
         st = self.state if not fresh else {}
-        frames = model.joint_frames(q)   # one walk of the chain for every model term below
-        jac = model.jacobian(q, frames)
         use_regressor = self.regressor is not None and self.size > 0 and (
             keep_regressor or bool(theta.any()))
+        if self.form == 'acceleration':
+            return self._run_acceleration(dt, alpha, q, qd, tau, theta, keep_regressor,
+                                          use_regressor, fresh, st)
+        frames = model.joint_frames(q)   # one walk of the chain for every model term below
+        jac = model.jacobian(q, frames)
         qd_prev = qd[0] if fresh else st['qd']
         qdd_raw = (qd - np.concatenate([qd_prev[None], qd[:-1]])) / dt[:, None]
         ly = None
@@ -156,3 +171,49 @@ class ResidualPipeline:
         self.state = new_state
         return Signals(jacobian=jac, residual=residual, correction=correction, regressor=ly,
                        qdd=qdd_f, tau=tau)
+
+    def _run_acceleration(self, dt: np.ndarray, alpha: np.ndarray, q: np.ndarray,
+                          qd: np.ndarray, tau: np.ndarray, theta: np.ndarray,
+                          keep_regressor: bool, use_regressor: bool, fresh: bool,
+                          st: dict[str, np.ndarray]) -> Signals:
+        """The acceleration form: one compiled pass (kernels.acceleration_residual).
+
+        While a fit collects samples, L[Y] (N, n, p) is filtered here as well and the
+        correction is L[Y] theta, which equals the compiled L[Y theta] (the filter is linear).
+        """
+        n = self.model.n
+        correct = use_regressor and not keep_regressor
+        terms = self.regressor.correction_terms(theta if correct else None)
+        jac, residual, correction, qdd_raw = kernels.acceleration_residual(
+            _rows(q), _rows(qd), _rows(tau), np.ascontiguousarray(dt),
+            np.ascontiguousarray(alpha), self._chain, self.model.kernel_bodies(),
+            kernels.COMPENSATIONS[self.compensation], self.m_bar, correct, terms, self.order,
+            self.kernel_state, self.kernel_primed)
+        new_state: dict[str, np.ndarray] = {}
+        ly = None
+        if use_regressor and keep_regressor:
+            y = self.regressor(q, qd, None, qdd_raw)
+            ly = lowpass(y, alpha, st['ly'] if not fresh and 'ly' in st else y[0])
+            new_state['ly'] = ly[-1].copy()
+            correction = ly @ theta
+            self.kernel_state[3] = correction[-1]
+            if self.order == 2:
+                ly = lowpass(ly, alpha, st['ly2'] if not fresh and 'ly2' in st else ly[0])
+                new_state['ly2'] = ly[-1].copy()
+                correction = ly @ theta
+                self.kernel_state[4] = correction[-1]
+            self.kernel_primed[3:5] = True
+        qdd_f = qdd_raw
+        if self.keep_acceleration:
+            qdd_f = lowpass(qdd_raw, alpha, np.zeros(n) if fresh else st['qdd'])
+            new_state['qdd'] = qdd_f[-1].copy()
+            if self.order == 2:
+                qdd_f = lowpass(qdd_f, alpha, qdd_f[0] if fresh else st['qdd2'])
+                new_state['qdd2'] = qdd_f[-1].copy()
+        self.state = new_state
+        return Signals(jacobian=jac, residual=residual, correction=correction, regressor=ly,
+                       qdd=qdd_f, tau=tau)
+
+
+def _rows(values: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(values, dtype=float)

@@ -109,6 +109,8 @@ class RobotModel:
         self._offset_rotations = np.ascontiguousarray(self.offsets[:, :3, :3])
         self._offset_positions = np.ascontiguousarray(self.offsets[:, :3, 3])
         self._tip_position = np.ascontiguousarray(self.tip_offset[:3, 3])
+        self._minus_gravity = -self.gravity
+        self._no_gravity = np.zeros(3)
         # Lumped body of each moving joint: its child link plus everything rigidly attached.
         bodies = []
         for i, joint in enumerate(moving):
@@ -119,11 +121,7 @@ class RobotModel:
         self.masses = np.array([b.mass for b in bodies])
         self.coms = np.array([b.com for b in bodies])
         self.inertias = np.array([b.inertia for b in bodies])
-        # The same bodies as parameters that enter RNEA linearly (see newton_euler).
-        self._moments = self.masses[:, None] * self.coms
-        self._origin_inertias = self.inertias + self.masses[:, None, None] * (
-            np.einsum('ka,ka->k', self.coms, self.coms)[:, None, None] * np.eye(3)
-            - np.einsum('ka,kb->kab', self.coms, self.coms))
+        self._bodies_key: tuple[int, int, int] | None = None
 
     def _collect(self, link: str, pose: np.ndarray, stop_joint: str | None,
                  chain_links: set[str], parts: list[tuple[Inertial, np.ndarray]]) -> None:
@@ -156,8 +154,8 @@ class RobotModel:
             raise ValueError(f'expected {self.n} joint values, got shape {q.shape}')
         batch = q.shape[:-1]
         rotations, origins = kernels.chain_frames(
-            np.ascontiguousarray(q.reshape(-1, self.n)), self._offset_rotations,
-            self._offset_positions, self.axes, self.prismatic)
+            _rows(q, (self.n,)), self._offset_rotations, self._offset_positions, self.axes,
+            self.prismatic)
         rotations = rotations.reshape(*batch, self.n, 3, 3)
         origins = origins.reshape(*batch, self.n, 3)
         return rotations, origins
@@ -180,10 +178,8 @@ class RobotModel:
 
     def _tip_jacobian(self, rotations: np.ndarray, origins: np.ndarray) -> np.ndarray:
         batch = origins.shape[:-2]
-        jac = kernels.tip_jacobian(
-            np.ascontiguousarray(rotations.reshape(-1, self.n, 3, 3)),
-            np.ascontiguousarray(origins.reshape(-1, self.n, 3)), self.axes, self.prismatic,
-            self._tip_position)
+        jac = kernels.tip_jacobian(_rows(rotations, (self.n, 3, 3)), _rows(origins, (self.n, 3)),
+                                   self.axes, self.prismatic, self._tip_position)
         return jac.reshape(*batch, 6, self.n)
 
     def jacobian(self, q: np.ndarray, frames: Frames | None = None) -> np.ndarray:
@@ -235,8 +231,8 @@ class RobotModel:
     def rnea(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, gravity: bool = True,
              frames: Frames | None = None) -> np.ndarray:
         """Return tau = M(q) qdd + C(q, qd) qd + G(q) by recursive Newton-Euler."""
-        return self.newton_euler(q, qd, qdd, self.masses, self._moments, self._origin_inertias,
-                                 gravity, frames)
+        masses, moments, inertias, _ = self.kernel_bodies()
+        return self.newton_euler(q, qd, qdd, masses, moments, inertias, gravity, frames)
 
     def newton_euler(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, masses: np.ndarray,
                      moments: np.ndarray, origin_inertias: np.ndarray, gravity: bool = True,
@@ -244,24 +240,57 @@ class RobotModel:
         """Return the RNEA torques of the chain with other inertial parameters per body.
 
         masses (n,), first moments m c (n, 3) and rotational inertias about each joint frame's
-        origin (n, 3, 3), all in the joint frames (`inertial_parameters` gives the nominal
+        origin (n, 3, 3), all in the joint frames (`kernel_bodies` gives the nominal
         ones). The torque is linear in them, so a parameter correction runs through here too.
         """
         rotations, origins = frames if frames is not None else self.joint_frames(q)
-        qd = np.asarray(qd, dtype=float)
-        qdd = np.asarray(qdd, dtype=float)
-        batch = origins.shape[:-2]
-        shape = (*batch, self.n)
-        base = -self.gravity if gravity else np.zeros(3)
+        n = self.n
+        shape = origins.shape[:-1]
         tau = kernels.newton_euler(
-            np.ascontiguousarray(rotations.reshape(-1, self.n, 3, 3)),
-            np.ascontiguousarray(origins.reshape(-1, self.n, 3)),
-            np.ascontiguousarray(np.broadcast_to(qd, shape).reshape(-1, self.n)),
-            np.ascontiguousarray(np.broadcast_to(qdd, shape).reshape(-1, self.n)),
-            self.axes, self.prismatic, np.asarray(masses, dtype=float),
-            np.asarray(moments, dtype=float), np.asarray(origin_inertias, dtype=float), base)
+            _rows(rotations, (n, 3, 3)), _rows(origins, (n, 3)), _rows(qd, (n,), shape),
+            _rows(qdd, (n,), shape), self.axes, self.prismatic, _floats(masses),
+            _floats(moments), _floats(origin_inertias),
+            self._minus_gravity if gravity else self._no_gravity)
         return tau.reshape(shape)
 
-    def inertial_parameters(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Return the nominal (masses, first moments, inertias about the joint origins)."""
-        return self.masses.copy(), self._moments.copy(), self._origin_inertias.copy()
+    def kernel_chain(self) -> tuple[np.ndarray, ...]:
+        """Return the chain geometry as the kernels take it.
+
+        (offset rotations, offset positions, axes, prismatic flags, tip position in the last
+        joint frame)
+        """
+        return (self._offset_rotations, self._offset_positions, self.axes, self.prismatic,
+                self._tip_position)
+
+    def kernel_bodies(self) -> tuple[np.ndarray, ...]:
+        """Return the nominal bodies as kernels.newton_euler takes them.
+
+        (masses, first moments, inertias about the joint origins, minus gravity)
+        """
+        key = (id(self.masses), id(self.coms), id(self.inertias))
+        if key != self._bodies_key:   # derived once, again if the inertials were replaced
+            masses, coms = np.asarray(self.masses, dtype=float), self.coms
+            self._moments = np.ascontiguousarray(masses[:, None] * coms)
+            self._origin_inertias = np.ascontiguousarray(self.inertias + masses[:, None, None] * (
+                np.einsum('ka,ka->k', coms, coms)[:, None, None] * np.eye(3)
+                - np.einsum('ka,kb->kab', coms, coms)))
+            self._masses = np.ascontiguousarray(masses)
+            self._bodies_key = key
+        return self._masses, self._moments, self._origin_inertias, self._minus_gravity
+
+
+def _floats(values: np.ndarray) -> np.ndarray:
+    """Return values as a C-contiguous float array (no copy when it already is one)."""
+    return np.ascontiguousarray(values, dtype=float)
+
+
+def _rows(values: np.ndarray, tail: tuple[int, ...], shape: tuple[int, ...] | None = None
+          ) -> np.ndarray:
+    """Return values as C-contiguous float rows (N, *tail) for a kernel.
+
+    `shape` (..., n), if given, is the full shape to broadcast a shorter input to.
+    """
+    values = np.asarray(values, dtype=float)
+    if shape is not None and values.shape != shape:
+        values = np.broadcast_to(values, shape)
+    return np.ascontiguousarray(values.reshape((-1, *tail)))

@@ -35,3 +35,13 @@ def test_fit_recovers_mass_error_and_friction(nominal, synth):
     assert np.allclose(reg(q, qd) @ theta, residual, atol=1e-5)
     assert np.allclose(theta[-8:-4], 0.7, atol=1e-6)       # viscous
     assert np.allclose(theta[-4:], 0.4, atol=1e-6)         # Coulomb
+
+
+def test_compiled_correction_equals_regressor_times_theta(nominal, synth):
+    terms = ('offset', 'gravity', 'inertia', 'viscous', 'coulomb', 'stribeck')
+    reg = Regressor(nominal, terms, 0.01, 0.05)
+    rng = np.random.default_rng(2)
+    q, qd, qdd = rng.normal(size=(3, 40, 4))
+    theta = rng.normal(size=reg.size)
+    assert np.allclose(reg.correction(q, qd, qdd, theta), reg(q, qd, None, qdd) @ theta,
+                       atol=1e-12)

@@ -1,0 +1,35 @@
+"""Compiled recursions: the wrench Kalman filter equals its textbook covariance form."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ssarm_force_estimator.estimation.kernels import random_walk_kalman, spd_inverse
+
+
+def test_spd_inverse():
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(5, 5))
+    a = a @ a.T + 0.1 * np.eye(5)
+    assert np.allclose(spd_inverse(a) @ a, np.eye(5), atol=1e-10)
+
+
+def test_random_walk_kalman_equals_covariance_form():
+    rng = np.random.default_rng(1)
+    count, n, m = 200, 4, 3
+    g = rng.normal(size=(count, n, m))
+    truth = np.cumsum(rng.normal(scale=0.1, size=(count, m)), axis=0)
+    variance = np.array([0.01, 0.02, 0.03, 0.04])
+    rho = np.einsum('knm,km->kn', g, truth) + rng.normal(size=(count, n)) * np.sqrt(variance)
+    q_f = 0.01
+    force, p = np.zeros(m), np.eye(m)
+    out, force_k, p_k = random_walk_kalman(g, rho, variance, q_f, force, p)
+    r = np.diag(variance)
+    for k in range(count):
+        prior = p + q_f * np.eye(m)
+        s = g[k] @ prior @ g[k].T + r
+        gain = prior @ g[k].T @ np.linalg.inv(s)
+        force = force + gain @ (rho[k] - g[k] @ force)
+        p = (np.eye(m) - gain @ g[k]) @ prior
+        assert np.allclose(out[k], force, atol=1e-9)
+    assert np.allclose(force_k, force) and np.allclose(p_k, p, atol=1e-12)

@@ -35,6 +35,7 @@ class Regressor:
         sizes = {'offset': n, 'gravity': 4 * n, 'inertia': n, 'viscous': n, 'coulomb': n,
                  'stribeck': n}
         self.size = sum(sizes[t] for t in self.terms)
+        self._terms_cache: tuple[bytes | None, tuple] | None = None
         # Nominal first moments, so that the nominal gravity torque is Y_gravity @ phi_nominal.
         self.nominal_moments = np.concatenate(
             [np.concatenate([[m], m * c]) for m, c in zip(model.masses, model.coms, strict=True)])
@@ -109,6 +110,9 @@ class Regressor:
 
     def correction_terms(self, theta: np.ndarray | None) -> tuple:
         """Return theta split per term for kernels.model_correction (zeros where absent)."""
+        key = None if theta is None else np.asarray(theta, dtype=float).tobytes()
+        if self._terms_cache is not None and self._terms_cache[0] == key:
+            return self._terms_cache[1]
         n = self.model.n
         parts = {'offset': np.zeros(n), 'gravity': np.zeros(4 * n), 'inertia': np.zeros(n),
                  'viscous': np.zeros(n), 'coulomb': np.zeros(n), 'stribeck': np.zeros(n)}
@@ -119,10 +123,12 @@ class Regressor:
                 parts[term] = np.array(theta[start:start + size], dtype=float)
                 start += size
         gravity = parts['gravity'].reshape(n, 4)
-        return (parts['offset'], np.ascontiguousarray(gravity[:, 0]),
-                np.ascontiguousarray(gravity[:, 1:]), parts['inertia'], parts['viscous'],
-                parts['coulomb'], parts['stribeck'], float(self.coulomb_velocity),
-                float(self.stribeck_velocity))
+        terms = (parts['offset'], np.ascontiguousarray(gravity[:, 0]),
+                 np.ascontiguousarray(gravity[:, 1:]), parts['inertia'], parts['viscous'],
+                 parts['coulomb'], parts['stribeck'], float(self.coulomb_velocity),
+                 float(self.stribeck_velocity))
+        self._terms_cache = (key, terms)
+        return terms
 
     def correction(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, theta: np.ndarray,
                    frames: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ssarm_force_estimator.estimation import kernels
+
 COMPONENT_INDICES = {'force': (0, 1, 2), 'wrench': (0, 1, 2, 3, 4, 5)}
 
 
@@ -14,8 +16,9 @@ def input_matrix(jacobian: np.ndarray, indices: tuple[int, ...]) -> np.ndarray:
 
 def smallest_singular_value(g: np.ndarray) -> np.ndarray:
     """Return the smallest singular value of each G (..., n, m) (m <= n)."""
-    gram = np.swapaxes(g, -1, -2) @ g
-    return np.sqrt(np.maximum(np.linalg.eigvalsh(gram)[..., 0], 0.0))
+    g = np.asarray(g, dtype=float)
+    rows = np.ascontiguousarray(g.reshape(-1, *g.shape[-2:]))
+    return kernels.smallest_singular_values(rows).reshape(g.shape[:-2])
 
 
 def damping(g: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray]:

@@ -33,3 +33,15 @@ def test_random_walk_kalman_equals_covariance_form():
         p = (np.eye(m) - gain @ g[k]) @ prior
         assert np.allclose(out[k], force, atol=1e-9)
     assert np.allclose(force_k, force) and np.allclose(p_k, p, atol=1e-12)
+
+
+def test_smallest_singular_values_match_numpy():
+    from ssarm_force_estimator.estimation.kernels import smallest_singular_values
+    rng = np.random.default_rng(3)
+    g = rng.normal(size=(100, 6, 3))
+    g[0, :, 2] = g[0, :, 1]     # rank deficient: zero
+    expected = np.linalg.svd(g, compute_uv=False)[:, -1]
+    assert np.allclose(smallest_singular_values(g), expected, atol=1e-9)
+    g6 = rng.normal(size=(20, 6, 6))
+    assert np.allclose(smallest_singular_values(g6), np.linalg.svd(g6, compute_uv=False)[:, -1],
+                       atol=1e-9)

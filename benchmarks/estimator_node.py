@@ -5,8 +5,11 @@ Usage: .venv/bin/python benchmarks/estimator_node.py [--duration 60] [--executor
 The estimator runs in a process of its own (reliable QoS); this process publishes JointState at
 1 kHz (absolute schedule, stamps = send time) and records /estimated_wrench. Printed per
 executor: share of samples answered after the first answer (discovery), round-trip latency
-(publish -> estimate received here: two DDS hops plus the estimator) p50/p99, and the CPU of the
-estimator process (utime + stime from /proc over the run, % of one core).
+(publish -> estimate received here: two DDS hops, this process's own executor and the
+estimator) p50/p99, the estimator's in-node latency (callback start -> publish done, from its
+~/status) and the CPU of the estimator process (utime + stime from /proc over the run, % of one
+core). The relay rows replace the estimator by a node that answers each JointState with an empty
+WrenchStamped: what rclpy and DDS cost on this machine before any estimation.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ def cpu_seconds(pid: int) -> float:
 
 def run(executor: str, duration: float, rate: float, method: str) -> dict[str, float]:
     """Run one estimator process and stream to it; return the measurements."""
+    from diagnostic_msgs.msg import DiagnosticStatus
     from geometry_msgs.msg import WrenchStamped
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -40,11 +44,14 @@ def run(executor: str, duration: float, rate: float, method: str) -> dict[str, f
     from ssarm_force_estimator.model import RobotModel
     from ssarm_force_estimator.resources import default_urdf_path
 
-    command = [sys.executable, '-m', 'ssarm_force_estimator.estimator_node']
-    if executor == 'events':
-        command += ['--executor', 'events']
-    command += ['--ros-args', '-p', 'reliable:=true', '-p', f'method:={method}',
-                '--log-level', 'warn']
+    if executor.startswith('relay-'):   # the floor: rclpy + DDS with no estimation at all
+        command = [sys.executable, __file__, '--relay', executor.split('-', 1)[1]]
+    else:
+        command = [sys.executable, '-m', 'ssarm_force_estimator.estimator_node']
+        if executor == 'events':
+            command += ['--executor', 'events']
+        command += ['--ros-args', '-p', 'reliable:=true', '-p', f'method:={method}',
+                    '--log-level', 'warn']
     proc = subprocess.Popen(command)
     rclpy.init()
     node = rclpy.create_node('estimator_bench')
@@ -62,6 +69,12 @@ def run(executor: str, duration: float, rate: float, method: str) -> dict[str, f
             answered.append(key)
 
     node.create_subscription(WrenchStamped, '/estimated_wrench', on_wrench, qos)
+    status: dict[str, str] = {}
+
+    def on_status(msg: DiagnosticStatus) -> None:
+        status.update({kv.key: kv.value for kv in msg.values})
+
+    node.create_subscription(DiagnosticStatus, '/ssarm_estimator/status', on_status, 10)
     spinner = SingleThreadedExecutor()
     spinner.add_node(node)
     stop = threading.Event()
@@ -118,7 +131,38 @@ def run(executor: str, duration: float, rate: float, method: str) -> dict[str, f
     return {'answered': 100.0 * got / max(expected, 1), 'expected': expected,
             'p50': float(np.percentile(lat, 50)) if lat.size else float('nan'),
             'p99': float(np.percentile(lat, 99)) if lat.size else float('nan'),
-            'cpu': 100.0 * (cpu1 - cpu0) / (wall1 - wall0) if cpu0 is not None else float('nan')}
+            'cpu': 100.0 * (cpu1 - cpu0) / (wall1 - wall0) if cpu0 is not None else float('nan'),
+            'node_p50': float(status.get('latency_p50_ms', 'nan')),
+            'node_p99': float(status.get('latency_p99_ms', 'nan'))}
+
+
+def relay(executor: str) -> None:
+    """A node that answers each JointState with an empty WrenchStamped: rclpy + DDS alone."""
+    from geometry_msgs.msg import WrenchStamped
+    import rclpy
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    from ssarm_force_estimator.node_runtime import make_executor, spin_until_shutdown
+
+    rclpy.init()
+    node = rclpy.create_node('relay')
+    pub = node.create_publisher(WrenchStamped, '/estimated_wrench', 10)
+
+    def on_joint_state(msg: JointState) -> None:
+        out = WrenchStamped()
+        out.header.stamp = msg.header.stamp
+        out.header.frame_id = 'base_link'
+        pub.publish(out)
+
+    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    node.create_subscription(JointState, '/joint_states', on_joint_state, qos)
+    spinner = make_executor(executor, None)
+    spinner.add_node(node)
+    try:
+        spin_until_shutdown(spinner)
+    finally:
+        rclpy.try_shutdown()
 
 
 def main() -> None:
@@ -126,21 +170,26 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--duration', type=float, default=60.0)
     parser.add_argument('--rate', type=float, default=1000.0)
-    parser.add_argument('--executors', default='single,events')
+    parser.add_argument('--executors', default='single,events,relay-single,relay-events')
     parser.add_argument('--method', default='kalman')
     parser.add_argument('--one', help=argparse.SUPPRESS)     # internal: run one executor
+    parser.add_argument('--relay', help=argparse.SUPPRESS)   # internal: be the relay node
     args = parser.parse_args()
+    if args.relay:
+        relay(args.relay)
+        return
     if args.one:
         r = run(args.one, args.duration, args.rate, args.method)
-        print(f'{args.one:8s} | {r["answered"]:8.2f}% | {r["p50"]:11.3f} ms | '
-              f'{r["p99"]:7.3f} ms | {r["cpu"]:11.1f} %   ({r["expected"]} samples)')
+        print(f'{args.one:12s} | {r["answered"]:8.2f}% | {r["p50"]:8.3f} ms | '
+              f'{r["p99"]:7.3f} ms | {r["node_p50"]:8.3f} ms | {r["node_p99"]:7.3f} ms | '
+              f'{r["cpu"]:5.1f} %   ({r["expected"]} samples)')
         return
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('ROS_DOMAIN_ID', str(random.randint(100, 200)))
     print(f'{args.rate:g} Hz JointState for {args.duration:g} s, method {args.method}, '
           f'ROS_DOMAIN_ID {os.environ["ROS_DOMAIN_ID"]}')
-    print(f'{"executor":8s} | {"answered":>9s} | {"round trip p50":>14s} | {"p99":>8s} | '
-          f'{"estimator CPU":>13s}')
+    print(f'{"executor":12s} | {"answered":>9s} | {"round trip":>11s} | {"p99":>10s} | '
+          f'{"in node p50":>11s} | {"p99":>10s} | {"CPU":>7s}')
     for name in args.executors.split(','):
         # Each executor in a fresh benchmark process (rclpy is initialised once per process).
         subprocess.run([sys.executable, __file__, '--one', name, '--duration',

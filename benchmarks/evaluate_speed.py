@@ -19,10 +19,10 @@ import time
 
 import numpy as np
 
+from ssarm_force_estimator.cdr import decode_joint_states
 from ssarm_force_estimator.estimation import METHODS, EstimatorConfig, make_estimator
 from ssarm_force_estimator.model import RobotModel
 from ssarm_force_estimator.resources import default_urdf_path
-from ssarm_force_estimator.tools.bag_decode import decode_joint_states
 from ssarm_force_estimator.tools.evaluate import Progress, evaluate_bag, read_bag
 from ssarm_force_estimator.tools.sim_bag import write_bag
 

@@ -27,7 +27,7 @@ os.environ.setdefault('ROS_DOMAIN_ID', str(100 + os.getpid() % 100))
 
 import numpy as np
 
-from ssarm_force_estimator.tools.bag_decode import decode_joint_states, decode_wrenches
+from ssarm_force_estimator.cdr import decode_joint_states, decode_wrenches
 from ssarm_force_estimator.tools.bag_io import open_reader
 
 REPO = Path(__file__).resolve().parent.parent

@@ -96,8 +96,8 @@ def run_cases(cases: list[str], duration: float, seed: int, bags: Path,
 def trace_of_p(bag: Path, methods: tuple[str, ...], samples: int, params_file: Path | None
                ) -> dict[str, np.ndarray]:
     """trace(P_k^x) over the first `samples` JointStates, per method whose filter exposes P."""
+    from ssarm_force_estimator.cdr import decode_joint_states
     from ssarm_force_estimator.estimation import make_estimator
-    from ssarm_force_estimator.tools.bag_decode import decode_joint_states
     from ssarm_force_estimator.tools.evaluate import Progress, load_setup, read_bag
 
     model, base_config = load_setup(None, None, None, params_file, None)

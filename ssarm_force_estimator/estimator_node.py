@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
@@ -60,6 +61,31 @@ WARN_PERIOD = 2.0        # s between repeated warnings of one kind
 QUEUE_DEPTH = 1000       # samples of /joint_states queued while a callback runs (1 s at 1 kHz)
 
 
+class LatencyHistogram:
+    """Percentiles of durations from a log-spaced histogram (1 us .. 10 s, 40 bins a decade)."""
+
+    BINS_PER_DECADE = 40
+
+    def __init__(self) -> None:
+        self.counts = np.zeros(7 * self.BINS_PER_DECADE + 1, dtype=np.int64)
+        self.count = 0
+        self.maximum = 0.0
+
+    def add(self, seconds: float) -> None:
+        """Count one duration."""
+        index = int(math.log10(max(seconds, 1e-6) * 1e6) * self.BINS_PER_DECADE)
+        self.counts[min(index, self.counts.size - 1)] += 1
+        self.count += 1
+        self.maximum = max(self.maximum, seconds)
+
+    def percentile(self, percent: float) -> float:
+        """Return the upper edge of the bin holding the given percentile, in seconds."""
+        if not self.count:
+            return math.nan
+        index = int(np.searchsorted(np.cumsum(self.counts), percent / 100.0 * self.count))
+        return min(10.0 ** ((index + 1) / self.BINS_PER_DECADE) * 1e-6, self.maximum)
+
+
 def _descriptor(name: str, value: Any) -> ParameterDescriptor:
     descriptor = ParameterDescriptor(description=DESCRIPTIONS.get(name, name),
                                      read_only=name in READ_ONLY)
@@ -101,6 +127,7 @@ class EstimatorNode(Node):
         self.skipped = 0
         self._last_status = -math.inf
         self._last_valid: bool | None = None
+        self._latency = LatencyHistogram()   # callback start to publish done, since start
         # Sensor-data QoS (best effort, volatile) by default, but a deeper queue than its 5
         # samples: at 1 kHz a 5 ms stall of the executor would already drop data.
         qos = QoSProfile(depth=QUEUE_DEPTH, reliability=ReliabilityPolicy.RELIABLE
@@ -187,6 +214,7 @@ class EstimatorNode(Node):
         return cached
 
     def _on_joint_state(self, msg: JointState) -> None:
+        started = time.perf_counter()
         self.received += 1
         names = tuple(msg.name)
         index = self._indices(names)
@@ -225,6 +253,7 @@ class EstimatorNode(Node):
         f.x, f.y, f.z, t.x, t.y, t.z = (float(v) for v in wrench)
         self._pub.publish(out)
         self.published += 1
+        self._latency.add(time.perf_counter() - started)
         if stamp - self._last_status >= STATUS_PERIOD or estimate.valid != self._last_valid \
                 or stamp < self._last_status:
             self._publish_status(estimate)
@@ -249,6 +278,10 @@ class EstimatorNode(Node):
                   'received': str(self.received), 'published': str(self.published),
                   'skipped': str(self.skipped), 'resets': str(self.estimator.resets),
                   'calibrated': str(self.estimator.calibrated).lower()}
+        if self._latency.count:
+            values.update(latency_p50_ms=f'{self._latency.percentile(50.0) * 1e3:.3f}',
+                          latency_p99_ms=f'{self._latency.percentile(99.0) * 1e3:.3f}',
+                          latency_max_ms=f'{self._latency.maximum * 1e3:.3f}')
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         self._status_pub.publish(status)
 

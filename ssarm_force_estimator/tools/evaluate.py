@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from ssarm_force_estimator.tools.bag_decode import decode_joint_states, decode_wrenches
+from ssarm_force_estimator.cdr import MessageError, decode_joint_states, decode_wrenches
 from ssarm_force_estimator.tools.bag_io import BagError, one_line, open_reader
 
 JOINT_STATE_TYPE = 'sensor_msgs/msg/JointState'
@@ -426,7 +426,7 @@ def write_output_bag(source: Path, target: Path, evaluation: Evaluation) -> int:
     """Copy `source` to `target` with the estimates added on the output topic; return count."""
     from rosbags.rosbag2 import Writer
 
-    from ssarm_force_estimator.tools.bag_decode import encode_wrenches
+    from ssarm_force_estimator.cdr import encode_wrenches
     from ssarm_force_estimator.tools.bag_io import STORAGES, typestore
 
     topic = evaluation.output_topic
@@ -504,7 +504,7 @@ def main(args: list[str] | None = None) -> int:
     except UsageError as exc:
         progress.done()
         return fail(str(exc), 2)
-    except BagError as exc:
+    except (BagError, MessageError) as exc:
         progress.done()
         return fail(str(exc), 1)
     except KeyboardInterrupt:

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from ssarm_force_estimator.tools.bag_decode import encode_wrenches
+from ssarm_force_estimator.cdr import encode_wrenches
 from ssarm_force_estimator.tools.bag_io import STORAGES, prepare_output, typestore
 
 

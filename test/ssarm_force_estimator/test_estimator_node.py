@@ -131,6 +131,8 @@ def test_static_force_bad_inputs_tare_and_status(ros_context):
         assert h.status and h.status[-1].level == DiagnosticStatus.OK
         keys = {kv.key: kv.value for kv in h.status[-1].values}
         assert keys['valid'] == 'true' and float(keys['covariance_trace']) >= 0.0
+        assert 0.0 < float(keys['latency_p50_ms']) <= float(keys['latency_p99_ms']) \
+            <= float(keys['latency_max_ms'])
         # ~/tare: the present force becomes the zero.
         assert h.tare.wait_for_service(timeout_sec=2.0)
         future = h.tare.call_async(Trigger.Request())

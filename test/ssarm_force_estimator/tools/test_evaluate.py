@@ -238,7 +238,7 @@ def test_console_error_has_no_traceback(tmp_path):
 
 def test_decoding_mixed_layouts_matches_rosbags():
     """Messages of several byte layouts decode like rosbags' deserialiser, fast path or not."""
-    from ssarm_force_estimator.tools.bag_decode import decode_joint_states, decode_wrenches
+    from ssarm_force_estimator.cdr import decode_joint_states, decode_wrenches
     from ssarm_force_estimator.tools.sim_bag import encode_joint_states
 
     store = typestore()
@@ -279,7 +279,7 @@ def test_decoding_mixed_layouts_matches_rosbags():
 
 
 def _wrench_bytes(k: int, frame: str) -> bytes:
-    from ssarm_force_estimator.tools.bag_decode import encode_wrenches
+    from ssarm_force_estimator.cdr import encode_wrenches
 
     wrench = np.zeros((1, 6))
     wrench[0, 0], wrench[0, 5] = k, -k

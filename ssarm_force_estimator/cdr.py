@@ -1,10 +1,12 @@
-"""Fast decoding of JointState and WrenchStamped bag messages (CDR) into numpy arrays.
+"""CDR (the ROS 2 wire format) of JointState and WrenchStamped: fast decoding and encoding.
 
-A bag holds up to millions of these messages, and per-message deserialisation (about 10 us
-each) would dominate an offline evaluation. Messages from one publisher share one byte layout
-(same joint names, same frame), so the layout of the first message is parsed once, every
-message with that layout is decoded in one vectorised numpy pass, and only the others are
-parsed one by one.
+A bag holds up to millions of these messages, and a 1 kHz node handles one per millisecond;
+per-message (de)serialisation through message objects (10-20 us each) would dominate both.
+Messages from one publisher share one byte layout (same joint names, same frame), so a layout
+is parsed once: a bag's messages with that layout are decoded in one vectorised numpy pass
+(only the others one by one), and a node decodes each sample with a few slices. Encoding fills
+a template. Little-endian CDR (what every ROS 2 middleware sends on x86 and ARM) is supported;
+anything else raises MessageError. Pure Python and numpy: no ROS import.
 """
 
 from __future__ import annotations
@@ -14,9 +16,11 @@ import struct
 
 import numpy as np
 
-from ssarm_force_estimator.tools.bag_io import BagError
-
 _U32 = struct.Struct('<I')
+
+
+class MessageError(ValueError):
+    """A message that is not the expected CDR (truncated, malformed, big-endian, inconsistent)."""
 
 
 def _align(offset: int, size: int) -> int:
@@ -30,16 +34,16 @@ class _Cursor:
 
     def __init__(self, raw: bytes) -> None:
         if len(raw) < 12:
-            raise BagError(f'message of {len(raw)} bytes is too short')
+            raise MessageError(f'message of {len(raw)} bytes is too short')
         if raw[1] != 1:
-            raise BagError('only little-endian CDR messages are supported')
+            raise MessageError('only little-endian CDR messages are supported')
         self.raw = raw
         self.pos = 4
 
     def u32(self) -> int:
         self.pos = _align(self.pos, 4)
         if self.pos + 4 > len(self.raw):
-            raise BagError('truncated message')
+            raise MessageError('truncated message')
         (value,) = _U32.unpack_from(self.raw, self.pos)
         self.pos += 4
         return value
@@ -48,7 +52,7 @@ class _Cursor:
         size = self.u32()
         end = self.pos + size
         if size == 0 or end > len(self.raw):
-            raise BagError('malformed string in message')
+            raise MessageError('malformed string in message')
         text = self.raw[self.pos:end - 1].decode('utf-8', errors='replace')
         self.pos = end
         return text
@@ -62,7 +66,7 @@ class _Cursor:
         start = self.pos
         self.pos += 8 * count
         if self.pos > len(self.raw):
-            raise BagError('truncated message')
+            raise MessageError('truncated message')
         return start, count
 
 
@@ -141,12 +145,12 @@ def _doubles(block: np.ndarray, span: tuple[int, int]) -> np.ndarray:
 
 
 def decode_joint_states(raws: list[bytes], joint_names: tuple[str, ...]) -> JointStates:
-    """Decode JointState messages into arrays ordered as `joint_names` (BagError if missing).
+    """Decode JointState messages into arrays ordered as `joint_names` (MessageError if missing).
 
     Messages may carry more joints than `joint_names` (e.g. a gripper) and in any order.
     """
     if not raws:
-        raise BagError('no JointState messages')
+        raise MessageError('no JointState messages')
     first = joint_state_layout(raws[0])
     fast = _same_prefix(raws, first.size, first.fixed_end)
     count = len(raws)
@@ -159,8 +163,8 @@ def decode_joint_states(raws: list[bytes], joint_names: tuple[str, ...]) -> Join
         index = {name: i for i, name in enumerate(names)}
         missing = [name for name in joint_names if name not in index]
         if missing:
-            raise BagError(f'the JointState messages lack joint(s) {", ".join(missing)} of the '
-                           f'URDF chain (message joints: {", ".join(names) or "none"})')
+            raise MessageError(f'the JointState messages lack joint(s) {", ".join(missing)} of '
+                               f'the URDF chain (message joints: {", ".join(names) or "none"})')
         return [index[name] for name in joint_names]
 
     rows = np.flatnonzero(fast)
@@ -180,7 +184,7 @@ def decode_joint_states(raws: list[bytes], joint_names: tuple[str, ...]) -> Join
                 present[name] = False
                 continue
             if span[1] != len(first.names):
-                raise BagError(f'JointState {name} has {span[1]} values for '
+                raise MessageError(f'JointState {name} has {span[1]} values for '
                                f'{len(first.names)} joint names')
             fields[name][rows] = _doubles(block, span)[:, cols]
     for i in np.flatnonzero(~fast):
@@ -194,7 +198,7 @@ def decode_joint_states(raws: list[bytes], joint_names: tuple[str, ...]) -> Join
                 present[name] = False
                 continue
             if size != len(layout.names):
-                raise BagError(f'JointState {name} has {size} values for '
+                raise MessageError(f'JointState {name} has {size} values for '
                                f'{len(layout.names)} joint names')
             values = np.frombuffer(raw, dtype='<f8', count=size, offset=start)
             fields[name][i] = values[cols]
@@ -221,14 +225,14 @@ def _wrench_layout(raw: bytes) -> tuple[str, int]:
     frame = cur.string()
     start, _ = cur.doubles(6)
     if cur.pos > len(raw):
-        raise BagError('truncated WrenchStamped message')
+        raise MessageError('truncated WrenchStamped message')
     return frame, start
 
 
 def decode_wrenches(raws: list[bytes]) -> Wrenches:
     """Decode WrenchStamped messages into arrays."""
     if not raws:
-        raise BagError('no WrenchStamped messages')
+        raise MessageError('no WrenchStamped messages')
     frame, start = _wrench_layout(raws[0])
     size = len(raws[0])
     fast = _same_prefix(raws, size, start)
@@ -249,20 +253,20 @@ def decode_wrenches(raws: list[bytes]) -> Wrenches:
     return Wrenches(stamps, wrench, frames)
 
 
+def wrench_template(frame_id: str) -> tuple[bytes, int]:
+    """Return a WrenchStamped message of zeros with `frame_id`, and the offset of its wrench."""
+    frame = frame_id.encode('utf-8') + b'\x00'
+    raw = bytearray(b'\x00\x01\x00\x00')                  # CDR little-endian header
+    raw += struct.pack('<iII', 0, 0, len(frame)) + frame
+    raw += b'\x00' * (_align(len(raw), 8) - len(raw))       # doubles are 8-byte aligned
+    start = len(raw)
+    raw += b'\x00' * 48
+    return bytes(raw), start
+
+
 def encode_wrenches(stamps_ns: np.ndarray, wrench: np.ndarray, frame_id: str) -> list[bytes]:
     """Serialise WrenchStamped messages (CDR, little-endian) in one vectorised pass."""
-    from ssarm_force_estimator.tools.bag_io import typestore
-
-    store = typestore()
-    types = store.types
-    header = types['std_msgs/msg/Header'](
-        stamp=types['builtin_interfaces/msg/Time'](sec=0, nanosec=0), frame_id=frame_id)
-    vector = types['geometry_msgs/msg/Vector3']
-    msg = types['geometry_msgs/msg/WrenchStamped'](
-        header=header, wrench=types['geometry_msgs/msg/Wrench'](
-            force=vector(x=0.0, y=0.0, z=0.0), torque=vector(x=0.0, y=0.0, z=0.0)))
-    template = bytes(store.serialize_cdr(msg, 'geometry_msgs/msg/WrenchStamped'))
-    _, start = _wrench_layout(template)
+    template, start = wrench_template(frame_id)
     count = len(stamps_ns)
     block = np.tile(np.frombuffer(template, dtype=np.uint8), (count, 1))
     sec, nsec = np.divmod(np.asarray(stamps_ns, dtype=np.int64), 1_000_000_000)
@@ -271,3 +275,66 @@ def encode_wrenches(stamps_ns: np.ndarray, wrench: np.ndarray, frame_id: str) ->
     block[:, start:start + 48] = np.ascontiguousarray(wrench, dtype='<f8').view(
         np.uint8).reshape(count, 48)
     return [row.tobytes() for row in block]
+
+
+class WrenchEncoder:
+    """Serialise one WrenchStamped at a time (a node's output) from a template of its frame."""
+
+    _HEAD = struct.Struct('<iI')
+    _BODY = struct.Struct('<6d')
+
+    def __init__(self, frame_id: str) -> None:
+        self.frame_id = frame_id
+        template, self._start = wrench_template(frame_id)
+        self._buffer = bytearray(template)
+
+    def encode(self, sec: int, nanosec: int, wrench: np.ndarray) -> bytes:
+        """Return the message bytes for stamp (sec, nanosec) and wrench [force; torque]."""
+        self._HEAD.pack_into(self._buffer, 4, sec, nanosec)
+        self._BODY.pack_into(self._buffer, self._start, *(float(v) for v in wrench))
+        return bytes(self._buffer)
+
+
+class JointStateDecoder:
+    """Decode one JointState at a time, reusing the layout of the previous message.
+
+    `decode` returns (stamp sec, nanosec, names, position, velocity, effort); a field the
+    message leaves empty comes back as an empty array, and one whose length differs from the
+    names raises MessageError. A message of another layout (other names) is parsed afresh.
+    """
+
+    _STAMP = struct.Struct('<iI')
+
+    def __init__(self) -> None:
+        self._layout: JointStateLayout | None = None
+        self._prefix = b''
+        self._counts = b''
+
+    def decode(self, raw: bytes) -> tuple[int, int, tuple[str, ...], np.ndarray, np.ndarray,
+                                          np.ndarray]:
+        """Decode one message (bytes as a raw subscription or a bag gives them)."""
+        layout = self._layout
+        if layout is None or len(raw) != layout.size or raw[12:layout.fixed_end] != self._prefix \
+                or self._counts != _count_bytes(raw, layout):
+            if len(raw) < 12 or raw[1] != 1:
+                raise MessageError('not a little-endian CDR message')
+            layout = joint_state_layout(raw)
+            names = len(layout.names)
+            for field in ('position', 'velocity', 'effort'):
+                size = getattr(layout, field)[1]
+                if size not in (0, names):
+                    raise MessageError(f'JointState {field} has {size} values for {names} '
+                                       f'joint names')
+            self._layout = layout
+            self._prefix = raw[12:layout.fixed_end]
+            self._counts = _count_bytes(raw, layout)
+        sec, nanosec = self._STAMP.unpack_from(raw, 4)
+        fields = [np.frombuffer(raw, dtype='<f8', count=count, offset=start)
+                  for start, count in (layout.position, layout.velocity, layout.effort)]
+        return sec, nanosec, layout.names, fields[0], fields[1], fields[2]
+
+
+def _count_bytes(raw: bytes, layout: JointStateLayout) -> bytes:
+    """Return the velocity and effort sequence lengths' bytes (part of a layout's identity)."""
+    v, e = layout.counts
+    return raw[v:v + 4] + raw[e:e + 4]

@@ -17,6 +17,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
+from ssarm_force_estimator.cdr import JointStateDecoder, MessageError, WrenchEncoder
 from ssarm_force_estimator.estimation import EstimatorConfig, make_estimator
 from ssarm_force_estimator.estimation.config import NODE_NAME
 from ssarm_force_estimator.model import RobotModel, UrdfError
@@ -135,11 +136,15 @@ class EstimatorNode(Node):
                          durability=qos_profile_sensor_data.durability)
         self._pub = self.create_publisher(WrenchStamped, self.config.output_topic, 10)
         self._status_pub = self.create_publisher(DiagnosticStatus, '~/status', 10)
+        # Raw: the CDR bytes go straight to a layout-cached decoder (cdr.JointStateDecoder) and
+        # the estimate goes out as bytes (cdr.WrenchEncoder), with no message objects between.
+        self._decoder = JointStateDecoder()
         self._sub = self.create_subscription(JointState, self.config.input_topic,
-                                             self._on_joint_state, qos)
+                                             self._on_joint_state, qos, raw=True)
         self._tare_srv = self.create_service(Trigger, '~/tare', self._on_tare)
         self._frame_id = (self.config.base_link if self.config.frame == 'base'
                           else self.config.tip_link)
+        self._encoder = WrenchEncoder(self._frame_id)
         self.get_logger().info(
             f'{self.config.method} estimator on {self.model.n} joints '
             f'{list(self.model.joint_names)} ({self.config.base_link} -> '
@@ -213,26 +218,26 @@ class EstimatorNode(Node):
             self._index_cache[names] = cached
         return cached
 
-    def _on_joint_state(self, msg: JointState) -> None:
+    def _on_joint_state(self, raw: bytes) -> None:
+        """Turn one JointState (raw CDR bytes, no message object) into one wrench estimate."""
         started = time.perf_counter()
         self.received += 1
-        names = tuple(msg.name)
+        try:
+            sec, nanosec, names, position, velocity, effort = self._decoder.decode(raw)
+        except MessageError as exc:
+            return self._skip('format', f'JointState not decoded ({exc}): sample skipped')
         index = self._indices(names)
         if isinstance(index, str):
             return self._skip('names', index)
-        count = len(names)
-        for field in ('position', 'velocity', 'effort'):
-            length = len(getattr(msg, field))
-            if length != count:
-                what = 'missing' if length == 0 else f'{length} values for {count} names'
-                return self._skip(field, f'JointState {field} {what}: sample skipped')
-        q = np.asarray(msg.position, dtype=float)[index]
-        qd = np.asarray(msg.velocity, dtype=float)[index]
-        effort = np.asarray(msg.effort, dtype=float)[index]
-        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        for field, values in (('position', position), ('velocity', velocity),
+                              ('effort', effort)):
+            if values.size == 0:
+                return self._skip(field, f'JointState {field} missing: sample skipped')
+        stamp = sec + nanosec * 1e-9
         previous = self.estimator.stamp
         try:
-            estimate = self.estimator.update(stamp, q, qd, effort)
+            estimate = self.estimator.update(stamp, position[index], velocity[index],
+                                             effort[index])
         except ValueError as exc:
             return self._skip('value', f'sample skipped: {exc}')
         if 'reset' in estimate.flags:
@@ -245,13 +250,9 @@ class EstimatorNode(Node):
         if not np.all(np.isfinite(wrench)):
             return self._skip('nonfinite', 'non-finite estimate not published (estimator reset)',
                               reset=True)
-        out = WrenchStamped()
-        out.header.stamp = msg.header.stamp
-        out.header.frame_id = self._frame_id
-        f = out.wrench.force
-        t = out.wrench.torque
-        f.x, f.y, f.z, t.x, t.y, t.z = (float(v) for v in wrench)
-        self._pub.publish(out)
+        if self._encoder.frame_id != self._frame_id:
+            self._encoder = WrenchEncoder(self._frame_id)
+        self._pub.publish(self._encoder.encode(sec, nanosec, wrench))
         self.published += 1
         self._latency.add(time.perf_counter() - started)
         if stamp - self._last_status >= STATUS_PERIOD or estimate.valid != self._last_valid \

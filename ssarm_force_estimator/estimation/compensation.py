@@ -172,6 +172,20 @@ class ResidualPipeline:
         return Signals(jacobian=jac, residual=residual, correction=correction, regressor=ly,
                        qdd=qdd_f, tau=tau)
 
+    def steady_arguments(self, dt: np.ndarray, theta: np.ndarray) -> tuple | None:
+        """Return kernels.acceleration_residual's arguments after (q, qd, tau, dt), or None.
+
+        For a fused kernel that runs the pipeline itself; None when the general path must run
+        (a fresh filter, the momentum form, the filtered acceleration of paper mode).
+        """
+        if self.state is None or self.form != 'acceleration' or self.keep_acceleration:
+            return None
+        correct = self.size > 0 and bool(theta.any())
+        terms = self.regressor.correction_terms(theta if correct else None)
+        return (lowpass_alpha(dt, self.cutoff), self._chain, self.model.kernel_bodies(),
+                kernels.COMPENSATIONS[self.compensation], self.m_bar, correct, terms,
+                self.order, self.kernel_state, self.kernel_primed)
+
     def _run_acceleration(self, dt: np.ndarray, alpha: np.ndarray, q: np.ndarray,
                           qd: np.ndarray, tau: np.ndarray, theta: np.ndarray,
                           keep_regressor: bool, use_regressor: bool, fresh: bool,

@@ -263,6 +263,17 @@ class Estimator:
         dt = np.empty(count)
         dt[0] = stamps[0] - prev
         dt[1:] = stamps[1:] - stamps[:-1]
+        if (self._window is None and not self.calibrating and self.r_tare is not None
+                and not self._pending_instant_tare and self.config.frame == 'base'):
+            fused = self._steady_run(dt, q, qd, tau)
+            if fused is not None:   # the method's steady running in one compiled call
+                wrench, singular, last_raw = fused
+                self._last_raw = last_raw
+                self._last_stamp = float(stamps[-1])
+                self._last_singular = bool(singular[-1])
+                self._last_in_window = ''
+                self._last_wrench = wrench[-1].copy()
+                return wrench
         keep = self.p > 0 and ((self._window is not None and self._window_fit)
                                or self.calibrating)
         sig = self.pipeline.run(dt, q, qd, tau, self.theta, keep)
@@ -350,4 +361,13 @@ class Estimator:
                 ) -> tuple[np.ndarray, np.ndarray]:
         """Return the estimated components (stop - start, m) and singular flags."""
         raise NotImplementedError
+
+    def _steady_run(self, dt: np.ndarray, q: np.ndarray, qd: np.ndarray, tau: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """Optionally run pipeline and method fused (no window, tare known, base frame).
+
+        Return (wrenches (N, 6), singular flags (N,), last raw residual) with every state
+        advanced exactly as the general path would, or None to take the general path.
+        """
+        return None
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from ssarm_force_estimator.estimation.compensation import Signals
 from ssarm_force_estimator.estimation.estimator import Estimator
-from ssarm_force_estimator.estimation.kernels import random_walk_kalman
+from ssarm_force_estimator.estimation.kernels import acceleration_kalman, random_walk_kalman
 from ssarm_force_estimator.estimation.projection import damping, dls, input_matrix
 
 NOMINAL_DT = 1e-3
@@ -25,6 +25,8 @@ class KalmanEstimator(Estimator):
     """Random-walk Kalman filter of the wrench components on the joint residual."""
 
     form = 'acceleration'   # one RNEA per sample (the momentum form needs M(q) as well)
+
+    _indices_array: np.ndarray | None = None
 
     def _method_restart(self) -> None:
         self._started = False
@@ -53,3 +55,21 @@ class KalmanEstimator(Estimator):
         p = self._p
         self._last_cov = p
         return out, singular
+
+    def _steady_run(self, dt: np.ndarray, q: np.ndarray, qd: np.ndarray, tau: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        if not self._started:
+            return None
+        arguments = self.pipeline.steady_arguments(dt, self.theta)
+        if arguments is None:
+            return None
+        if self._indices_array is None:
+            self._indices_array = np.array(self.indices, dtype=np.int64)
+        wrench, singular, self._force, self._p, last_raw = acceleration_kalman(
+            np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(qd, dtype=float),
+            np.ascontiguousarray(tau, dtype=float), dt, *arguments, self.r_tare,
+            self._indices_array, self._measurement_variance(),
+            self.config.force_rate ** 2 * NOMINAL_DT, self._force, self._p,
+            self.config.singular_threshold)
+        self._last_cov = self._p
+        return wrench, singular, last_raw

@@ -252,3 +252,42 @@ def smallest_eigenvalue(a: np.ndarray) -> float:
     for i in range(1, m):
         smallest = min(smallest, w[i, i])
     return smallest
+
+
+@numba.njit(cache=True)
+def acceleration_kalman(q: np.ndarray, qd: np.ndarray, tau: np.ndarray, dt: np.ndarray,
+                        alpha: np.ndarray, chain: tuple, bodies: tuple, compensation: int,
+                        m_bar: np.ndarray, correct: bool, correction_terms: tuple, order: int,
+                        state: np.ndarray, primed: np.ndarray, r_tare: np.ndarray,
+                        indices: np.ndarray, variance: np.ndarray, q_f: float,
+                        force: np.ndarray, p: np.ndarray, threshold: float
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Run the kalman method's steady state over N samples in one compiled call.
+
+    Fused: acceleration_residual, the tare, G = J^T S, the singularity flags and
+    random_walk_kalman.
+    Returns the wrenches (N, 6), singular flags (N,), the filter's force and P, and the last
+    raw residual. Start-up, tare and calibration windows run the general (unfused) path.
+    """
+    jac, residual, correction, _ = acceleration_residual(
+        q, qd, tau, dt, alpha, chain, bodies, compensation, m_bar, correct, correction_terms,
+        order, state, primed)
+    count, n = q.shape
+    m = indices.shape[0]
+    rho = residual + correction
+    last_raw = rho[count - 1].copy()
+    for s in range(count):
+        for i in range(n):
+            rho[s, i] -= r_tare[i]
+    g = np.empty((count, n, m))
+    for s in range(count):
+        for i in range(n):
+            for j in range(m):
+                g[s, i, j] = jac[s, indices[j], i]
+    singular = smallest_singular_values(g) < threshold
+    forces, force, p = random_walk_kalman(g, rho, variance, q_f, force, p)
+    wrench = np.zeros((count, 6))
+    for s in range(count):
+        for j in range(m):
+            wrench[s, indices[j]] = forces[s, j]
+    return wrench, singular, force, p, last_raw

@@ -49,6 +49,30 @@ def test_update_batch_equals_update_loop(nominal, method, calibration, synth):
     assert np.all(np.isfinite(got))
 
 
+@pytest.mark.parametrize('calibration', ['off', 'startup'])
+def test_fused_steady_run_equals_general_path(nominal, calibration, synth, monkeypatch):
+    d = _data(synth, nominal)
+    config = EstimatorConfig(method='kalman', calibration=calibration, calibration_duration=0.25,
+                             tare_duration=0.05)
+    cuts = list(range(0, len(d.t), 97)) + [len(d.t)]
+
+    def run(est):
+        return np.concatenate([est.update_batch(d.t[a:b], d.q[a:b], d.qd[a:b], d.effort[a:b])
+                               for a, b in itertools.pairwise(cuts)])
+
+    fused = make_estimator(nominal, config)
+    taken = []
+    steady = fused._steady_run
+    monkeypatch.setattr(fused, '_steady_run', lambda *args: taken.append(1) or steady(*args))
+    got = run(fused)
+    general = make_estimator(nominal, config)
+    monkeypatch.setattr(general, '_steady_run', lambda *args: None)
+    expected = run(general)
+    assert len(taken) > len(cuts) // 2         # most chunks ran fused
+    assert np.allclose(got, expected, atol=1e-10, rtol=1e-10)
+    assert np.allclose(fused._p, general._p, atol=1e-14)
+
+
 def test_update_rejects_bad_samples_without_changing_state(nominal, synth):
     est = make_estimator(nominal, EstimatorConfig(method='sise'))
     q = np.array([0.3, 0.8, -1.4, -1.2])

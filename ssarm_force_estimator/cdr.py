@@ -295,6 +295,58 @@ class WrenchEncoder:
         return bytes(self._buffer)
 
 
+def _put_string(raw: bytearray, text: str) -> None:
+    data = text.encode('utf-8') + b'\x00'
+    raw += b'\x00' * (_align(len(raw), 4) - len(raw))
+    raw += struct.pack('<I', len(data)) + data
+
+
+def _put_doubles(raw: bytearray, count: int) -> int:
+    """Append a float64 sequence of `count` zeros; return the offset of its data."""
+    raw += b'\x00' * (_align(len(raw), 4) - len(raw))
+    raw += struct.pack('<I', count)
+    if count:
+        raw += b'\x00' * (_align(len(raw), 8) - len(raw))
+    start = len(raw)
+    raw += b'\x00' * (8 * count)
+    return start
+
+
+class JointStateEncoder:
+    """Serialise JointStates of fixed joint names (a simulator's output) from a template."""
+
+    _HEAD = struct.Struct('<iI')
+
+    def __init__(self, names: tuple[str, ...], frame_id: str = '') -> None:
+        raw = bytearray(b'\x00\x01\x00\x00') + struct.pack('<iI', 0, 0)
+        _put_string(raw, frame_id)
+        raw += b'\x00' * (_align(len(raw), 4) - len(raw))
+        raw += struct.pack('<I', len(names))
+        for name in names:
+            _put_string(raw, name)
+        n = len(names)
+        self._starts = [_put_doubles(raw, n) for _ in range(3)]
+        self._buffer = raw
+        self._values = struct.Struct(f'<{n}d')
+
+    def encode(self, sec: int, nanosec: int, position: np.ndarray, velocity: np.ndarray,
+               effort: np.ndarray) -> bytes:
+        """Return the message bytes for one sample (each field has one value per name)."""
+        buffer = self._buffer
+        self._HEAD.pack_into(buffer, 4, sec, nanosec)
+        for start, values in zip(self._starts, (position, velocity, effort), strict=True):
+            self._values.pack_into(buffer, start, *values)
+        return bytes(buffer)
+
+
+def encode_clock(sec: int, nanosec: int) -> bytes:
+    """Return a rosgraph_msgs/Clock message's bytes."""
+    return _CLOCK.pack(0x100, 0, sec, nanosec)
+
+
+_CLOCK = struct.Struct('<HHiI')
+
+
 class JointStateDecoder:
     """Decode one JointState at a time, reusing the layout of the previous message.
 

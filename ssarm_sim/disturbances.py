@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 
@@ -51,10 +52,10 @@ class LuGre:
         self.stiction = np.asarray(stiction, dtype=float)
         self.vs = np.asarray(stribeck_velocity, dtype=float)
         self.z = np.zeros(self.sigma0.size)
-        self._params = list(zip(
-            self.sigma0.tolist(), self.sigma1.tolist(), self.sigma2.tolist(),
-            self.coulomb.tolist(), (self.stiction - self.coulomb).tolist(),
-            (1.0 / self.vs).tolist(), strict=True))
+        # Per joint: sigma0, sigma1, sigma2, Coulomb, stiction - Coulomb, 1 / Stribeck velocity.
+        self.params = np.ascontiguousarray(np.stack(
+            [self.sigma0, self.sigma1, self.sigma2, self.coulomb, self.stiction - self.coulomb,
+             1.0 / self.vs], axis=1))
 
     def stribeck(self, v: np.ndarray) -> np.ndarray:
         """Return g(v), the Stribeck curve of the sliding friction magnitude."""
@@ -66,35 +67,8 @@ class LuGre:
         return self.stribeck(v) * np.sign(v) + self.sigma2 * v
 
     def predict(self, v: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Return (friction torque, z at the step's end, dF/dv) for velocity v over a step.
-
-        Plain Python per joint: for 4 joints it is ~6x faster than numpy's per-call overhead.
-        """
-        forces, states, slopes = [], [], []
-        for (s0, s1, s2, fc, excess, inv_vs), vi, zi in zip(
-                self._params, np.asarray(v, dtype=float).tolist(), self.z.tolist(), strict=True):
-            ratio = vi * inv_vs
-            bump = math.exp(-ratio * ratio)
-            e = excess * bump
-            g = fc + e                       # Stribeck curve g(v)
-            dg = -2.0 * inv_vs * ratio * e
-            sign = 1.0 if vi >= 0.0 else -1.0  # at v = 0 the step leaves z unchanged anyway
-            speed = sign * vi
-            inv_g = 1.0 / g
-            s0dt = s0 * dt
-            decay = math.exp(-s0dt * speed * inv_g)
-            da = s0dt * (sign * g - speed * dg) * inv_g * inv_g
-            z_ss = sign * g / s0
-            offset = zi - z_ss
-            z_new = z_ss + offset * decay    # exact step of dz/dt = v - s0 |v| z / g(v)
-            dz_new = sign * dg / s0 * (1.0 - decay) - offset * decay * da
-            damping = s1 * bump              # sigma1(v)
-            rate = (z_new - zi) / dt
-            forces.append(s0 * z_new + damping * rate + s2 * vi)
-            states.append(z_new)
-            slopes.append((s0 + damping / dt) * dz_new - 2.0 * inv_vs * ratio * damping * rate
-                          + s2)
-        return np.array(forces), np.array(states), np.array(slopes)
+        """Return (friction torque, z at the step's end, dF/dv) for velocity v over a step."""
+        return lugre_predict(self.params, np.asarray(v, dtype=float), self.z, dt)
 
     def step(self, v: np.ndarray, dt: float) -> np.ndarray:
         """Advance the bristle state with velocity v over dt and return the friction torque."""
@@ -102,6 +76,41 @@ class LuGre:
         return force
 
 
+@numba.njit(cache=True)
+def lugre_predict(params: np.ndarray, v: np.ndarray, z: np.ndarray, dt: float
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """LuGre over one step at velocity v held: (friction, bristle state at the end, dF/dv).
+
+    params (n, 6) as LuGre.params; z (n,) the bristle state at the step's start.
+    """
+    n = v.shape[0]
+    forces, states, slopes = np.empty(n), np.empty(n), np.empty(n)
+    for i in range(n):
+        s0, s1, s2, fc, excess, inv_vs = params[i]
+        vi, zi = v[i], z[i]
+        ratio = vi * inv_vs
+        bump = math.exp(-ratio * ratio)
+        e = excess * bump
+        g = fc + e                       # Stribeck curve g(v)
+        dg = -2.0 * inv_vs * ratio * e
+        sign = 1.0 if vi >= 0.0 else -1.0  # at v = 0 the step leaves z unchanged anyway
+        speed = sign * vi
+        inv_g = 1.0 / g
+        s0dt = s0 * dt
+        decay = math.exp(-s0dt * speed * inv_g)
+        da = s0dt * (sign * g - speed * dg) * inv_g * inv_g
+        z_ss = sign * g / s0
+        offset = zi - z_ss
+        z_new = z_ss + offset * decay    # exact step of dz/dt = v - s0 |v| z / g(v)
+        dz_new = sign * dg / s0 * (1.0 - decay) - offset * decay * da
+        damping = s1 * bump              # sigma1(v)
+        rate = (z_new - zi) / dt
+        forces[i] = s0 * z_new + damping * rate + s2 * vi
+        states[i] = z_new
+        slopes[i] = (s0 + damping / dt) * dz_new - 2.0 * inv_vs * ratio * damping * rate + s2
+    return forces, states, slopes
+
+
 def dead_zone(x: np.ndarray, alpha: np.ndarray) -> np.ndarray:
     """Return D_alpha(x) of eq. 38: x - alpha above alpha, x + alpha below -alpha, else 0."""
-    return x - np.clip(x, -alpha, alpha)
+    return x - np.minimum(np.maximum(x, -alpha), alpha)

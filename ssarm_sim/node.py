@@ -6,7 +6,6 @@ import math
 import time
 from typing import Any
 
-from builtin_interfaces.msg import Time
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
 from rcl_interfaces.msg import (
@@ -23,6 +22,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
+from ssarm_force_estimator.cdr import JointStateEncoder, WrenchEncoder, encode_clock
 from ssarm_force_estimator.node_runtime import run_node
 from ssarm_sim.config import DESCRIPTIONS, SimConfig
 from ssarm_sim.scenario import ScenarioError, load_scenario
@@ -79,9 +79,9 @@ def _descriptor(name: str, description: str, bounds: tuple[float, float] | None,
     return descriptor
 
 
-def _stamp(t: float) -> Time:
-    ns = round(t * 1e9)
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+def _stamp(t: float) -> tuple[int, int]:
+    """Return sim time t as a stamp (sec, nanosec)."""
+    return divmod(round(t * 1e9), 1_000_000_000)
 
 
 class SimNode(Node):
@@ -116,11 +116,8 @@ class SimNode(Node):
         self.create_service(Trigger, '~/reset', self._on_reset)
         self._frame_id = str(values['frame_id'])
         self._qos_depth = int(values['qos_depth'])
-        self._joint_msg = JointState()
-        self._joint_msg.name = list(self.sim.joint_names)
-        self._wrench_msg = WrenchStamped()
-        self._wrench_msg.header.frame_id = self._frame_id
-        self._clock_msg = ClockMsg()
+        self._joint_encoder = JointStateEncoder(tuple(self.sim.joint_names))
+        self._wrench_encoder = WrenchEncoder(self._frame_id)
         self._warned: dict[str, tuple[float, int]] = {}
         self.rejected_commands = 0
         self.lockstep_timeouts = 0
@@ -253,25 +250,16 @@ class SimNode(Node):
             self._warn('nan', f'the simulation produced non-finite values at t = {sample.t:.3f} s '
                        '(unstable parameters?); nothing published, call ~/reset')
             return
-        stamp = _stamp(sample.t)
-        msg = self._joint_msg
-        msg.header.stamp = stamp
-        msg.position = sample.q.tolist()
-        msg.velocity = sample.qd.tolist()
-        msg.effort = sample.effort.tolist()
-        self._joint_pub.publish(msg)
-        wrench = self._wrench_msg
-        wrench.header.stamp = stamp
-        f = sample.wrench
-        wrench.wrench.force.x, wrench.wrench.force.y, wrench.wrench.force.z = (
-            float(f[0]), float(f[1]), float(f[2]))
-        wrench.wrench.torque.x, wrench.wrench.torque.y, wrench.wrench.torque.z = (
-            float(f[3]), float(f[4]), float(f[5]))
-        self._wrench_pub.publish(wrench)
+        sec, nanosec = _stamp(sample.t)
+        # Raw CDR bytes from templates (cdr.py): no message objects to fill and convert.
+        self._joint_pub.publish(self._joint_encoder.encode(
+            sec, nanosec, sample.q.tolist(), sample.qd.tolist(), sample.effort.tolist()))
+        if self._wrench_encoder.frame_id != self._frame_id:
+            self._wrench_encoder = WrenchEncoder(self._frame_id)
+        self._wrench_pub.publish(self._wrench_encoder.encode(sec, nanosec, sample.wrench))
         if (self.sim.step_count - 1) % int(self._node_values['clock_decimation']) == 0:
-            self._clock_msg.clock = stamp
-            self._clock_pub.publish(self._clock_msg)
-        self._last_stamp = (stamp.sec, stamp.nanosec)
+            self._clock_pub.publish(encode_clock(sec, nanosec))
+        self._last_stamp = (sec, nanosec)
         self._answered = False
         self._waiting_since = time.monotonic()
 

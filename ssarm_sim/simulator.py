@@ -27,15 +27,17 @@ import tempfile
 from typing import Any
 import warnings
 
+import numba
 import numpy as np
 import pybullet as p
 
+from ssarm_force_estimator.model.kernels import spd_solve
 from ssarm_force_estimator.model.robot_model import RobotModel
 from ssarm_force_estimator.model.urdf import parse_urdf
 from ssarm_force_estimator.resources import default_urdf_path
 from ssarm_sim.config import NODE_ONLY_KEYS, SimConfig
 from ssarm_sim.contact import TableContact
-from ssarm_sim.disturbances import GaussianTorque, LuGre, dead_zone
+from ssarm_sim.disturbances import GaussianTorque, LuGre, dead_zone, lugre_predict
 from ssarm_sim.scenario import Scenario, load_scenario
 from ssarm_sim.true_model import true_urdf
 
@@ -63,6 +65,56 @@ class SimStep:
     effort_true: np.ndarray | None = None  # sensor torque without noise, bias, quantisation
     disturbance: np.ndarray | None = None  # link-side tau_d (Gaussian + friction)
     setpoint: np.ndarray | None = None     # servo position setpoint used in this step
+
+
+@numba.njit(cache=True)
+def solve_with_friction(matrix: np.ndarray, rhs: np.ndarray, v: np.ndarray, params: np.ndarray,
+                        z: np.ndarray, dt: float, slope_guess: np.ndarray,
+                        friction_guess: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Solve matrix dv = rhs - F(v + dv) for the velocity change, F the LuGre friction.
+
+    Newton with backtracking (the bristle model has a kink at v = 0), from a first guess
+    linearised about the last step's friction and slope (they change little between steps).
+    Returns dv, the friction, the bristle state at the step's end and the clamped slope dF/dv.
+    """
+    n = v.shape[0]
+    dv = spd_solve(matrix + np.diag(slope_guess), rhs - friction_guess)
+    friction, z_new, slope = lugre_predict(params, v + dv, z, dt)
+    residual = _residual(matrix, dv, rhs, friction)
+    size = np.max(np.abs(residual))
+    for _ in range(30):
+        if size < 1e-7:  # N m, far below the sensor noise
+            break
+        direction = spd_solve(matrix + np.diag(np.maximum(slope, 0.0)), residual)
+        scale = 1.0
+        while True:
+            trial = dv - scale * direction
+            f_trial, z_trial, s_trial = lugre_predict(params, v + trial, z, dt)
+            r_trial = _residual(matrix, trial, rhs, f_trial)
+            size_trial = np.max(np.abs(r_trial))
+            if size_trial < size or scale < 1e-3:
+                break
+            scale *= 0.5
+        dv, friction, z_new, slope, residual, size = (
+            trial, f_trial, z_trial, s_trial, r_trial, size_trial)
+    clamped = np.empty(n)
+    for i in range(n):
+        clamped[i] = max(slope[i], 0.0)
+    return dv, friction, z_new, clamped
+
+
+@numba.njit(cache=True)
+def _residual(matrix: np.ndarray, dv: np.ndarray, rhs: np.ndarray, friction: np.ndarray
+              ) -> np.ndarray:
+    n = dv.shape[0]
+    out = np.empty(n)
+    for i in range(n):
+        acc = -rhs[i] + friction[i]
+        for j in range(n):
+            acc += matrix[i, j] * dv[j]
+        out[i] = acc
+    return out
 
 
 def _quantise(x: np.ndarray, quantum: float) -> np.ndarray:
@@ -236,7 +288,7 @@ class Simulator:
 
     def clamp_to_limits(self, q: np.ndarray) -> np.ndarray:
         """Return q clipped to the joint position limits."""
-        return np.clip(q, self.lower, self.upper)
+        return np.minimum(np.maximum(q, self.lower), self.upper)   # np.clip: 3x slower
 
     # --- stepping ---------------------------------------------------------------------------
 
@@ -257,30 +309,10 @@ class Simulator:
         matrix.flat[::self.n + 1] += damping
         if self._lugre is None:
             return np.linalg.solve(matrix, rhs), np.zeros(self.n), None
-        lugre = self._lugre
-        # First guess: linearise about the last step's solution (friction and slope change
-        # little from one step to the next).
-        dv = np.linalg.solve(matrix + np.diag(self._friction_slope), rhs - self._friction_last)
-        friction, z_new, slope = lugre.predict(v + dv, dt)
-        residual = matrix @ dv - rhs + friction
-        size = np.max(np.abs(residual))
-        for _ in range(30):
-            if size < 1e-7:  # N m, far below the sensor noise
-                break
-            # Newton with backtracking: the bristle model has a kink at v = 0.
-            direction = np.linalg.solve(matrix + np.diag(np.maximum(slope, 0.0)), residual)
-            scale = 1.0
-            while True:
-                trial = dv - scale * direction
-                f_trial, z_trial, s_trial = lugre.predict(v + trial, dt)
-                r_trial = matrix @ trial - rhs + f_trial
-                size_trial = np.max(np.abs(r_trial))
-                if size_trial < size or scale < 1e-3:
-                    break
-                scale *= 0.5
-            dv, friction, z_new, slope, residual, size = (
-                trial, f_trial, z_trial, s_trial, r_trial, size_trial)
-        self._friction_slope = np.maximum(slope, 0.0)
+        dv, friction, z_new, slope = solve_with_friction(
+            matrix, rhs, v, self._lugre.params, self._lugre.z, dt, self._friction_slope,
+            self._friction_last)
+        self._friction_slope = slope
         self._friction_last = friction
         return dv, friction, z_new
 
@@ -373,7 +405,7 @@ class Simulator:
             motor_cmd = kp * (setpoint - _quantise(theta, cfg.encoder_resolution)) \
                 + kd * (v_des - omega) + feedforward
             d_omega = dt * (motor_cmd - sensor) / (self._jm + dt * implicit)
-            servo = np.clip(motor_cmd - implicit * d_omega, -limit, limit)
+            servo = np.minimum(np.maximum(motor_cmd - implicit * d_omega, -limit), limit)
             d_omega = dt * (servo - sensor) / self._jm
             self.motor_velocity = omega + d_omega
             self.motor_position = theta + dt * self.motor_velocity
@@ -386,12 +418,12 @@ class Simulator:
             sensor = servo_explicit - implicit * dv
             saturated = np.abs(sensor) > limit
             if saturated.any():
-                fixed = np.clip(sensor, -limit, limit)
+                fixed = np.minimum(np.maximum(sensor, -limit), limit)
                 servo_explicit = np.where(saturated, fixed, servo_explicit)
                 rhs = servo_explicit - tau_gauss + external - bias
                 damping = np.where(saturated, 0.0, implicit)
                 dv, friction, z_new = self._solve_link(mass, v, rhs, damping)
-                sensor = np.clip(servo_explicit - damping * dv, -limit, limit)
+                sensor = np.minimum(np.maximum(servo_explicit - damping * dv, -limit), limit)
         if z_new is not None:
             self._lugre.z = z_new
 

@@ -12,41 +12,12 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from ssarm_force_estimator.model.kernels import chain_frames, newton_euler, tip_jacobian
-
-
-@numba.njit(cache=True)
-def spd_inverse(a: np.ndarray) -> np.ndarray:
-    """Return the inverse of a symmetric positive definite matrix (m, m) by Cholesky."""
-    m = a.shape[0]
-    low = np.zeros((m, m))
-    for i in range(m):
-        for j in range(i + 1):
-            s = a[i, j]
-            for k in range(j):
-                s -= low[i, k] * low[j, k]
-            if i == j:
-                low[i, i] = np.sqrt(max(s, 1e-300))
-            else:
-                low[i, j] = s / low[j, j]
-    # inv(L) by forward substitution, then inv(A) = inv(L)^T inv(L).
-    inv_low = np.zeros((m, m))
-    for j in range(m):
-        inv_low[j, j] = 1.0 / low[j, j]
-        for i in range(j + 1, m):
-            s = 0.0
-            for k in range(j, i):
-                s -= low[i, k] * inv_low[k, j]
-            inv_low[i, j] = s / low[i, i]
-    out = np.zeros((m, m))
-    for i in range(m):
-        for j in range(i + 1):
-            s = 0.0
-            for k in range(i, m):
-                s += inv_low[k, i] * inv_low[k, j]
-            out[i, j] = s
-            out[j, i] = s
-    return out
+from ssarm_force_estimator.model.kernels import (
+    chain_frames,
+    newton_euler,
+    spd_inverse,
+    tip_jacobian,
+)
 
 
 @numba.njit(cache=True)

@@ -1,4 +1,4 @@
-"""Compiled (numba) chain recursions: joint frames, tip Jacobian and recursive Newton-Euler.
+"""Compiled (numba) chain recursions (frames, Jacobian, Newton-Euler) and small SPD algebra.
 
 Each kernel loops over samples (N, n) and, inside, over the joints of the chain, all in the
 base frame. A recursion over joints is inherently sequential; in numpy it costs a few dozen
@@ -220,3 +220,49 @@ def newton_euler(rotations: np.ndarray, origins: np.ndarray, qd: np.ndarray, qdd
             else:
                 tau[s, i] = z[i, 0] * total_m[0] + z[i, 1] * total_m[1] + z[i, 2] * total_m[2]
     return tau
+
+
+@numba.njit(cache=True)
+def spd_inverse(a: np.ndarray) -> np.ndarray:
+    """Return the inverse of a symmetric positive definite matrix (m, m) by Cholesky."""
+    m = a.shape[0]
+    low = np.zeros((m, m))
+    for i in range(m):
+        for j in range(i + 1):
+            s = a[i, j]
+            for k in range(j):
+                s -= low[i, k] * low[j, k]
+            if i == j:
+                low[i, i] = np.sqrt(max(s, 1e-300))
+            else:
+                low[i, j] = s / low[j, j]
+    # inv(L) by forward substitution, then inv(A) = inv(L)^T inv(L).
+    inv_low = np.zeros((m, m))
+    for j in range(m):
+        inv_low[j, j] = 1.0 / low[j, j]
+        for i in range(j + 1, m):
+            s = 0.0
+            for k in range(j, i):
+                s -= low[i, k] * inv_low[k, j]
+            inv_low[i, j] = s / low[i, i]
+    out = np.zeros((m, m))
+    for i in range(m):
+        for j in range(i + 1):
+            s = 0.0
+            for k in range(i, m):
+                s += inv_low[k, i] * inv_low[k, j]
+            out[i, j] = s
+            out[j, i] = s
+    return out
+
+
+@numba.njit(cache=True)
+def spd_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Return x with a x = b for a symmetric positive definite a (m, m) and b (m,)."""
+    inverse = spd_inverse(a)
+    m = b.shape[0]
+    x = np.zeros(m)
+    for i in range(m):
+        for j in range(m):
+            x[i] += inverse[i, j] * b[j]
+    return x

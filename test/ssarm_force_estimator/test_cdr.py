@@ -7,9 +7,11 @@ import pytest
 
 from ssarm_force_estimator.cdr import (
     JointStateDecoder,
+    JointStateEncoder,
     MessageError,
     WrenchEncoder,
     decode_wrenches,
+    encode_clock,
     encode_wrenches,
 )
 
@@ -75,3 +77,19 @@ def test_joint_state_decoder_rejects_bad_bytes():
         decoder.decode(b'\x00\x00\x00')
     with pytest.raises(MessageError):
         decoder.decode(raw[:30])
+
+
+@pytest.mark.parametrize('names', [('joint_1', 'joint_2', 'joint_3', 'joint_4'), ('a',), ()])
+def test_joint_state_and_clock_encoding_decode_in_rclpy(names):
+    from rclpy.serialization import deserialize_message
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+
+    n = len(names)
+    values = [np.arange(n) + k for k in (0.5, 10.25, -3.0)]
+    raw = JointStateEncoder(names, 'frame').encode(3, 99, *values)
+    msg = deserialize_message(raw, JointState)
+    assert msg == _joint_state(names, *values, frame='frame', sec=3, nanosec=99)
+    assert JointStateDecoder().decode(raw)[2] == tuple(names)
+    clock = deserialize_message(encode_clock(7, 123), Clock)
+    assert (clock.clock.sec, clock.clock.nanosec) == (7, 123)

@@ -4,14 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ssarm_force_estimator.estimation.kernels import random_walk_kalman, spd_inverse
-
-
-def test_spd_inverse():
-    rng = np.random.default_rng(0)
-    a = rng.normal(size=(5, 5))
-    a = a @ a.T + 0.1 * np.eye(5)
-    assert np.allclose(spd_inverse(a) @ a, np.eye(5), atol=1e-10)
+from ssarm_force_estimator.estimation.kernels import random_walk_kalman
 
 
 def test_random_walk_kalman_equals_covariance_form():

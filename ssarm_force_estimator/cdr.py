@@ -317,7 +317,8 @@ class JointStateEncoder:
 
     _HEAD = struct.Struct('<iI')
 
-    def __init__(self, names: tuple[str, ...], frame_id: str = '') -> None:
+    def __init__(self, names: tuple[str, ...], frame_id: str = '', fields: int = 3) -> None:
+        """`fields`: 3 for position, velocity and effort; 1 for positions only (a command)."""
         raw = bytearray(b'\x00\x01\x00\x00') + struct.pack('<iI', 0, 0)
         _put_string(raw, frame_id)
         raw += b'\x00' * (_align(len(raw), 4) - len(raw))
@@ -325,18 +326,42 @@ class JointStateEncoder:
         for name in names:
             _put_string(raw, name)
         n = len(names)
-        self._starts = [_put_doubles(raw, n) for _ in range(3)]
+        self._starts = [_put_doubles(raw, n if k < fields else 0) for k in range(3)][:fields]
         self._buffer = raw
         self._values = struct.Struct(f'<{n}d')
 
-    def encode(self, sec: int, nanosec: int, position: np.ndarray, velocity: np.ndarray,
-               effort: np.ndarray) -> bytes:
-        """Return the message bytes for one sample (each field has one value per name)."""
+    def encode(self, sec: int, nanosec: int, *values: np.ndarray) -> bytes:
+        """Return the message bytes for one sample: `fields` arrays of one value per name."""
         buffer = self._buffer
         self._HEAD.pack_into(buffer, 4, sec, nanosec)
-        for start, values in zip(self._starts, (position, velocity, effort), strict=True):
-            self._values.pack_into(buffer, start, *values)
+        for start, field in zip(self._starts, values, strict=True):
+            self._values.pack_into(buffer, start, *field)
         return bytes(buffer)
+
+
+class WrenchDecoder:
+    """Decode one WrenchStamped at a time: (sec, nanosec, frame_id, wrench (6,))."""
+
+    _STAMP = struct.Struct('<iI')
+
+    def __init__(self) -> None:
+        self._key = b''
+        self._layout: tuple[str, int] = ('', 0)
+
+    def decode(self, raw: bytes) -> tuple[int, int, str, np.ndarray]:
+        """Decode one message (MessageError if it is not a little-endian WrenchStamped)."""
+        if len(raw) < 16 or raw[1] != 1:
+            raise MessageError('not a little-endian CDR message')
+        frame_size = _U32.unpack_from(raw, 12)[0]
+        key = raw[12:16 + frame_size]
+        if key != self._key:
+            self._layout = _wrench_layout(raw)
+            self._key = key
+        frame, start = self._layout
+        if len(raw) < start + 48:
+            raise MessageError('truncated WrenchStamped message')
+        sec, nanosec = self._STAMP.unpack_from(raw, 4)
+        return sec, nanosec, frame, np.frombuffer(raw, dtype='<f8', count=6, offset=start)
 
 
 def encode_clock(sec: int, nanosec: int) -> bytes:

@@ -9,6 +9,7 @@ from ssarm_force_estimator.cdr import (
     JointStateDecoder,
     JointStateEncoder,
     MessageError,
+    WrenchDecoder,
     WrenchEncoder,
     decode_wrenches,
     encode_clock,
@@ -43,6 +44,8 @@ def test_wrench_encoding_equals_rclpy(frame):
                 encode_wrenches(np.array([12 * 10**9 + 345]), wrench[None], frame)[0]):
         assert len(raw) == len(expected)
         assert deserialize_message(raw, WrenchStamped) == msg
+    assert WrenchDecoder().decode(expected)[2:3] == (frame,)
+    assert np.array_equal(WrenchDecoder().decode(expected)[3], wrench)
     decoded = decode_wrenches([expected])
     assert decoded.frames == {frame} and np.array_equal(decoded.wrench[0], wrench)
 
@@ -91,5 +94,9 @@ def test_joint_state_and_clock_encoding_decode_in_rclpy(names):
     msg = deserialize_message(raw, JointState)
     assert msg == _joint_state(names, *values, frame='frame', sec=3, nanosec=99)
     assert JointStateDecoder().decode(raw)[2] == tuple(names)
+    command = deserialize_message(JointStateEncoder(names, fields=1).encode(1, 2, values[0]),
+                                  JointState)
+    assert list(command.position) == list(values[0])
+    assert len(command.velocity) == 0 and len(command.effort) == 0
     clock = deserialize_message(encode_clock(7, 123), Clock)
     assert (clock.clock.sec, clock.clock.nanosec) == (7, 123)

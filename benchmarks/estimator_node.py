@@ -48,8 +48,7 @@ def run(executor: str, duration: float, rate: float, method: str) -> dict[str, f
         command = [sys.executable, __file__, '--relay', executor.split('-', 1)[1]]
     else:
         command = [sys.executable, '-m', 'ssarm_force_estimator.estimator_node']
-        if executor == 'events':
-            command += ['--executor', 'events']
+        command += ['--executor', executor]
         command += ['--ros-args', '-p', 'reliable:=true', '-p', f'method:={method}',
                     '--log-level', 'warn']
     proc = subprocess.Popen(command)

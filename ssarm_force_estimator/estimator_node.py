@@ -298,7 +298,7 @@ class EstimatorNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    """Run the node (argv-like `args`; `--executor events` before --ros-args: EventsExecutor)."""
+    """Run the node (argv-like `args`; `--executor single` before --ros-args: rclpy's default)."""
     return run_node(EstimatorNode, NODE_NAME, args)
 
 

@@ -46,7 +46,7 @@ def spin_until_shutdown(executor: Executor, context: Context | None = None,
 
 
 def run_node(node_class: Callable[[], Node], name: str, args: list[str] | None = None,
-             default_executor: str = 'single') -> int:
+             default_executor: str = 'events') -> int:
     """Run one node as a console script and return its exit status.
 
     `args` is argv-like (None: sys.argv). Before `--ros-args` the only option is

@@ -37,6 +37,13 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from ssarm_force_estimator.cdr import (
+    JointStateDecoder,
+    JointStateEncoder,
+    MessageError,
+    WrenchDecoder,
+    WrenchEncoder,
+)
 from ssarm_force_estimator.model import RobotModel
 from ssarm_force_estimator.node_runtime import run_node
 from ssarm_force_estimator.resources import default_urdf_path
@@ -45,10 +52,6 @@ from ssarm_impedance.controller import NORMAL, ImpedanceController, Phase
 
 WRENCH_TOPICS = {'estimated': '/estimated_wrench', 'ft_sensor': '/ft_sensor/wrench'}
 WARN_PERIOD = 2.0  # s of wall time between repeats of one kind of warning
-
-
-def _stamp(msg_stamp) -> float:
-    return msg_stamp.sec + 1e-9 * msg_stamp.nanosec
 
 
 class ImpedanceNode(Node):
@@ -95,15 +98,17 @@ class ImpedanceNode(Node):
         self.state_pub = self.create_publisher(String, '~/state', state_qos)
         self.desired_pub = self.create_publisher(WrenchStamped, '~/desired_wrench', 10)
         self.command_pub = self.create_publisher(JointState, '/joint_commands', 10)
-        self._command_msg = JointState()
-        self._command_msg.name = list(self.model.joint_names)
-        self._desired_msg = WrenchStamped()
-        self._desired_msg.header.frame_id = config.base_link
+        # Raw subscriptions and publications: CDR bytes decoded and encoded by cdr.py.
+        self._command_encoder = JointStateEncoder(tuple(self.model.joint_names), fields=1)
+        self._desired_encoder = WrenchEncoder(config.base_link)
+        self._desired = np.zeros(6)
+        self._joint_decoder = JointStateDecoder()
+        self._wrench_decoder = WrenchDecoder()
         self.create_subscription(JointState, '/joint_states', self._on_joint_state,
-                                 qos_profile_sensor_data)
+                                 qos_profile_sensor_data, raw=True)
         if config.feedback in WRENCH_TOPICS:
             self.create_subscription(WrenchStamped, WRENCH_TOPICS[config.feedback],
-                                     self._on_wrench, qos_profile_sensor_data)
+                                     self._on_wrench, qos_profile_sensor_data, raw=True)
             self.create_timer(0.005, self._on_timer)
         self.create_service(Trigger, '~/start', self._on_start)
         self._tare_client = None
@@ -133,8 +138,8 @@ class ImpedanceNode(Node):
             self._last_phase = phase
             self.state_pub.publish(String(data=phase.value))
 
-    def _joint_indices(self, names: list[str]) -> np.ndarray | None:
-        key = tuple(names)
+    def _joint_indices(self, names: tuple[str, ...]) -> np.ndarray | None:
+        key = names
         if key != self._index_cache[0]:
             try:
                 index = np.array([key.index(n) for n in self.model.joint_names])
@@ -145,34 +150,44 @@ class ImpedanceNode(Node):
 
     # --- callbacks --------------------------------------------------------------------------
 
-    def _on_joint_state(self, msg: JointState) -> None:
-        stamp = _stamp(msg.header.stamp)
-        index = self._joint_indices(list(msg.name))
-        if index is None or len(msg.position) != len(msg.name):
+    def _on_joint_state(self, raw: bytes) -> None:
+        try:
+            sec, nanosec, names, position, _, _ = self._joint_decoder.decode(raw)
+        except MessageError as error:
+            self._warn('format', f'JointState not decoded ({error}): holding the last command')
+            return
+        stamp_msg = (sec, nanosec)
+        stamp = sec + 1e-9 * nanosec
+        index = self._joint_indices(names)
+        if index is None or position.size != len(names):
             self._warn('names', f'JointState without all of {list(self.model.joint_names)} '
                        'or with mismatched lengths: holding the last command')
-            self._send_hold(msg.header.stamp)
+            self._send_hold(stamp_msg)
             return
-        q = np.asarray(msg.position, dtype=float)[index]
+        q = position[index]
         if not np.all(np.isfinite(q)):
             self._warn('nan', 'non-finite joint positions: holding the last command')
-            self._send_hold(msg.header.stamp)
+            self._send_hold(stamp_msg)
             return
         if not self.controller.uses_force:
-            self._control(stamp, msg.header.stamp, q)
+            self._control(stamp, stamp_msg, q)
             return
         if self._pending is not None:  # its wrench never came: answer it before moving on
             self._answer_pending()
-        self._pending = (stamp, msg.header.stamp, q, time.monotonic())
+        self._pending = (stamp, stamp_msg, q, time.monotonic())
         if self._force_stamp is not None and self._force_stamp >= stamp:
             self._answer_pending()
 
-    def _on_wrench(self, msg: WrenchStamped) -> None:
-        f = np.array([msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z])
+    def _on_wrench(self, raw: bytes) -> None:
+        try:
+            sec, nanosec, frame, wrench = self._wrench_decoder.decode(raw)
+        except MessageError as error:
+            self._warn('wrench_format', f'wrench not decoded ({error}): ignored')
+            return
+        f = wrench[:3]
         if not np.all(np.isfinite(f)):
             self._warn('wrench_nan', 'non-finite wrench ignored')
             return
-        frame = msg.header.frame_id
         if frame and frame != self.config.base_link:
             if frame != self.config.tip_link or self._pending is None:
                 self._warn('frame', f'wrench in frame {frame!r} ignored: expected '
@@ -180,7 +195,7 @@ class ImpedanceNode(Node):
                 return
             f = self.model.fk(self._pending[2])[:3, :3] @ f
         self._force = float(f @ NORMAL)
-        self._force_stamp = _stamp(msg.header.stamp)
+        self._force_stamp = sec + 1e-9 * nanosec
         if self._pending is not None and self._force_stamp >= self._pending[0]:
             self._answer_pending()
 
@@ -239,16 +254,12 @@ class ImpedanceNode(Node):
 
         future.add_done_callback(done)
 
-    def _send(self, stamp_msg, q: np.ndarray, force_reference: float) -> None:
-        # Messages are reused: building rclpy messages costs more than filling them.
-        cmd = self._command_msg
-        cmd.header.stamp = stamp_msg
-        cmd.position = q.tolist()
-        self.command_pub.publish(cmd)
-        desired = self._desired_msg
-        desired.header.stamp = stamp_msg
-        desired.wrench.force.z = float(force_reference)
-        self.desired_pub.publish(desired)
+    def _send(self, stamp_msg: tuple[int, int], q: np.ndarray, force_reference: float) -> None:
+        # Raw CDR from templates (cdr.py): no message objects to build and convert.
+        sec, nanosec = stamp_msg
+        self.command_pub.publish(self._command_encoder.encode(sec, nanosec, q.tolist()))
+        self._desired[2] = float(force_reference)
+        self.desired_pub.publish(self._desired_encoder.encode(sec, nanosec, self._desired))
         self.commands_sent += 1
 
     def _send_hold(self, stamp_msg) -> None:
@@ -285,7 +296,7 @@ class ImpedanceNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run the node until Ctrl-C; `--executor single` selects rclpy's SingleThreadedExecutor."""
-    return run_node(ImpedanceNode, 'ssarm_impedance', args, default_executor='events')
+    return run_node(ImpedanceNode, 'ssarm_impedance', args)
 
 
 if __name__ == '__main__':

@@ -22,7 +22,13 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from ssarm_force_estimator.cdr import JointStateEncoder, WrenchEncoder, encode_clock
+from ssarm_force_estimator.cdr import (
+    JointStateDecoder,
+    JointStateEncoder,
+    MessageError,
+    WrenchEncoder,
+    encode_clock,
+)
 from ssarm_force_estimator.node_runtime import run_node
 from ssarm_sim.config import DESCRIPTIONS, SimConfig
 from ssarm_sim.scenario import ScenarioError, load_scenario
@@ -112,7 +118,8 @@ class SimNode(Node):
         self._joint_pub = self.create_publisher(JointState, '/joint_states', qos)
         self._wrench_pub = self.create_publisher(WrenchStamped, '/ft_sensor/wrench', qos)
         self._clock_pub = self.create_publisher(ClockMsg, '/clock', qos)
-        self.create_subscription(JointState, '/joint_commands', self._on_command, qos)
+        self._command_decoder = JointStateDecoder()
+        self.create_subscription(JointState, '/joint_commands', self._on_command, qos, raw=True)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self._frame_id = str(values['frame_id'])
         self._qos_depth = int(values['qos_depth'])
@@ -286,10 +293,9 @@ class SimNode(Node):
 
     # --- commands and services --------------------------------------------------------------
 
-    def _parse_command(self, msg: JointState) -> tuple[np.ndarray, np.ndarray | None] | str:
+    def _parse_command(self, names: tuple[str, ...], positions: np.ndarray,
+                       velocities: np.ndarray) -> tuple[np.ndarray, np.ndarray | None] | str:
         """Return (positions, velocities or None) in joint order, or the reason to reject."""
-        names = list(msg.name)
-        positions = np.asarray(msg.position, dtype=float)
         n = self.sim.n
         joint_names = self.sim.joint_names
         if names:
@@ -310,14 +316,20 @@ class SimNode(Node):
         target = self.sim.setpoint if self._command is None else self._command.copy()
         target[order] = positions
         velocity = None
-        velocities = np.asarray(msg.velocity, dtype=float)
         if velocities.size == positions.size and np.all(np.isfinite(velocities)):
             velocity = np.zeros(n)
             velocity[order] = velocities
         return target, velocity
 
-    def _on_command(self, msg: JointState) -> None:
-        parsed = self._parse_command(msg)
+    def _on_command(self, raw: bytes) -> None:
+        """A /joint_commands JointState (raw CDR bytes, decoded by cdr.JointStateDecoder)."""
+        try:
+            sec, nanosec, names, positions, velocities, _ = self._command_decoder.decode(raw)
+        except MessageError as error:
+            parsed: tuple[np.ndarray, np.ndarray | None] | str = f'not decoded ({error})'
+            sec = nanosec = None
+        else:
+            parsed = self._parse_command(names, positions, velocities)
         if isinstance(parsed, str):
             self.rejected_commands += 1
             self._warn('command', f'/joint_commands rejected: {parsed}; holding the last '
@@ -329,7 +341,7 @@ class SimNode(Node):
                 self._warn('limits', f'/joint_commands beyond the joint limits: {target} '
                            f'clamped to {clamped}')
             self._command, self._command_velocity = clamped, velocity
-        stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+        stamp = (sec, nanosec)
         if self._node_values['lockstep'] and not self._answered and stamp == self._last_stamp:
             self._answered = True
             if self._due_steps() > 0:

@@ -17,6 +17,7 @@ import os
 from pathlib import Path
 import shutil
 import signal
+import struct
 import subprocess
 import sys
 import time
@@ -125,6 +126,9 @@ def make_nodes(specs: list[NodeSpec], context: Any) -> list[Any]:
     return nodes
 
 
+CLOCK_STAMP = struct.Struct('<iI')
+
+
 class Watch:
     """Sim time (/clock) and task phase (/ssarm_impedance/state) seen by a small node."""
 
@@ -137,13 +141,16 @@ class Watch:
         self.node = Node('ssarm_bringup', context=context)
         self.sim_time: float | None = None
         self.phase = ''
-        self.node.create_subscription(Clock, '/clock', self._on_clock, 10)
+        # Raw: 1 kHz of /clock is parsed from its bytes (sec, nanosec after the CDR header).
+        self.node.create_subscription(Clock, '/clock', self._on_clock, 10, raw=True)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.node.create_subscription(String, '/ssarm_impedance/state', self._on_state, latched)
 
-    def _on_clock(self, msg: Any) -> None:
-        self.sim_time = msg.clock.sec + 1e-9 * msg.clock.nanosec
+    def _on_clock(self, raw: bytes) -> None:
+        if len(raw) >= 12:
+            sec, nanosec = CLOCK_STAMP.unpack_from(raw, 4)
+            self.sim_time = sec + 1e-9 * nanosec
 
     def _on_state(self, msg: Any) -> None:
         if msg.data != self.phase:

@@ -132,7 +132,7 @@ CLOCK_STAMP = struct.Struct('<iI')
 class Watch:
     """Sim time (/clock) and task phase (/ssarm_impedance/state) seen by a small node."""
 
-    def __init__(self, context: Any) -> None:
+    def __init__(self, context: Any, clock: bool = True) -> None:
         from rclpy.node import Node
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from rosgraph_msgs.msg import Clock
@@ -141,8 +141,11 @@ class Watch:
         self.node = Node('ssarm_bringup', context=context)
         self.sim_time: float | None = None
         self.phase = ''
-        # Raw: 1 kHz of /clock is parsed from its bytes (sec, nanosec after the CDR header).
-        self.node.create_subscription(Clock, '/clock', self._on_clock, 10, raw=True)
+        # Only when sim time matters (--duration): each /clock reader costs the simulator a
+        # DDS write per step (measured here: about 10 % of a core at 1 kHz, and as much again
+        # in this process). Raw: the stamp is parsed from the bytes.
+        if clock:
+            self.node.create_subscription(Clock, '/clock', self._on_clock, 10, raw=True)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.node.create_subscription(String, '/ssarm_impedance/state', self._on_state, latched)
@@ -250,7 +253,7 @@ def main(args: list[str] | None = None) -> int:
             command = [*executable('ssarm_record'), '-o', str(ns.record), *RECORD_TOPICS]
             children.append(('ssarm_record', subprocess.Popen(command, start_new_session=True)))
             time.sleep(1.0)  # let the recorder come up before the first message
-        watch = Watch(context)
+        watch = Watch(context, clock=ns.duration is not None)
         executor = make_executor('events', context)
         executor.add_node(watch.node)
         if ns.in_process:

@@ -20,6 +20,7 @@ from std_srvs.srv import Trigger
 from ssarm_force_estimator.cdr import JointStateDecoder, MessageError, WrenchEncoder
 from ssarm_force_estimator.estimation import EstimatorConfig, make_estimator
 from ssarm_force_estimator.estimation.config import NODE_NAME
+from ssarm_force_estimator.estimation.factory import warm_up
 from ssarm_force_estimator.model import RobotModel, UrdfError
 from ssarm_force_estimator.node_runtime import run_node
 from ssarm_force_estimator.resources import default_urdf_path
@@ -120,6 +121,7 @@ class EstimatorNode(Node):
         self.config = EstimatorConfig.from_dict(self._values())   # raises with the reason
         self.model = load_model(self.config)
         self.estimator = make_estimator(self.model, self.config)
+        warm_up(self.model, self.config)   # compiled kernels ready before the first sample
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._warned: dict[str, float] = {}
         self._index_cache: dict[tuple[str, ...], np.ndarray | str] = {}

@@ -14,12 +14,12 @@ and a hard clamp with a margin; the joint step per call is limited.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-import math
 
+import numba
 import numpy as np
 
 from ssarm_force_estimator.model import RobotModel
-from ssarm_force_estimator.model.spatial import cross
+from ssarm_force_estimator.model.kernels import chain_frames, symmetric_eigen, tip_jacobian
 
 
 @dataclass(frozen=True)
@@ -74,6 +74,10 @@ class PositionIK:
         self._rest = np.asarray(config.rest_pose, dtype=float) if config.rest_pose else None
         axis = np.asarray(config.pointing, dtype=float)
         self._pointing = axis / np.linalg.norm(axis)
+        self._tip_axis = np.ascontiguousarray(self.model.tip_offset[:3, 2])
+        # Load (or, on a machine's first run, compile) the kernel now, not in a control cycle.
+        middle = 0.5 * (self._lo + self._hi)
+        self.solve(middle, self.tool(middle)[0], iterations=1)
 
     def clamp(self, q: np.ndarray) -> np.ndarray:
         """Return q clamped into the joint limits less the margin."""
@@ -89,66 +93,129 @@ class PositionIK:
         _, axis = self.tool(q)
         return float(np.arccos(np.clip(axis @ self._pointing, -1.0, 1.0)))
 
-    def _secondary_gradient(self, q: np.ndarray, axis: np.ndarray,
-                            jac_ang: np.ndarray) -> np.ndarray:
-        cfg = self.config
-        # d a / d q_i = w_i x a for a revolute joint with world axis w_i.
-        da = cross(jac_ang.T, axis)                      # (n, 3)
-        grad = cfg.orientation_weight * (da @ (axis - self._pointing))
-        if self._rest is not None:
-            grad = grad + cfg.rest_weight * (q - self._rest)
-        # Barrier: quadratic penalty inside limit_barrier of the (margin-reduced) limits.
-        width = cfg.limit_barrier
-        low = np.minimum(q - self._lo - width, 0.0)
-        high = np.maximum(q - self._hi + width, 0.0)
-        grad = grad + (low + high) / (width * width)
-        return grad
-
     def solve(self, q_seed: np.ndarray, target: np.ndarray,
               iterations: int | None = None) -> IkResult:
         """Move from q_seed towards the joint values that put the tool at target."""
         cfg = self.config
-        q = self.clamp(np.asarray(q_seed, dtype=float).copy())
-        target = np.asarray(target, dtype=float)
-        limited = False
+        q0 = self.clamp(np.asarray(q_seed, dtype=float).copy())
         steps = cfg.max_iterations if iterations is None else iterations
-        done = 0
-        position = axis = None
-        for _ in range(max(steps, 1)):
-            pose, jac = self.model.fk_and_jacobian(q)
-            position, axis = pose[:3, 3], pose[:3, 2]
-            error_vec = target - position
-            if done > 0 and math.sqrt(float(error_vec @ error_vec)) < cfg.tolerance:
-                break
-            jl, ja = jac[:3], jac[3:]
-            u, s, vt = np.linalg.svd(jl, full_matrices=False)
-            # Damping ramps in below the threshold singular value (Nakamura, Chiaverini).
-            sigma_min = s[-1]
-            lam2 = 0.0
-            if sigma_min < cfg.singular_threshold:
-                lam2 = (1.0 - (sigma_min / cfg.singular_threshold) ** 2) * cfg.damping ** 2
-            inv_s = s / (s * s + lam2)
-            primary = vt.T @ (inv_s * (u.T @ error_vec))
-            # Null-space projector of the (undamped) position Jacobian.
-            projector = self._eye - vt.T @ vt
-            secondary = -cfg.nullspace_gain * (projector @ self._secondary_gradient(q, axis, ja))
-            dq = primary + secondary
-            biggest = float(np.max(np.abs(dq)))
-            if biggest > cfg.max_joint_step:
-                dq *= cfg.max_joint_step / biggest
-                limited = True
-            unclamped = q + dq
-            q_new = self.clamp(unclamped)
-            limited |= bool(np.any(q_new != unclamped))
-            # First-order prediction of the new tool position and axis (exact to O(dq^2)).
-            position = position + jl @ (q_new - q)
-            axis = axis + cross(ja @ (q_new - q), axis)
-            q = q_new
-            done += 1
-        tilt = float(np.arccos(np.clip(axis @ self._pointing / np.linalg.norm(axis), -1.0, 1.0)))
-        return IkResult(q=q, position=np.array(position),
-                        error=float(np.linalg.norm(target - position)),
-                        iterations=done, limited=limited, tilt=tilt)
+        rest = self._rest if self._rest is not None else np.zeros(self.model.n)
+        q, position, axis, done, limited = dls_ik(
+            q0, np.ascontiguousarray(target, dtype=float), self.model.kernel_chain(),
+            self._tip_axis, self._lo, self._hi, self._pointing, rest, self._rest is not None,
+            max(int(steps), 1), float(cfg.tolerance), float(cfg.singular_threshold),
+            float(cfg.damping), float(cfg.nullspace_gain), float(cfg.orientation_weight),
+            float(cfg.rest_weight), float(cfg.limit_barrier), float(cfg.max_joint_step))
+        cosine = axis @ self._pointing / np.linalg.norm(axis)
+        tilt = float(np.arccos(min(max(cosine, -1.0), 1.0)))
+        return IkResult(q=q, position=position,
+                        error=float(np.linalg.norm(np.asarray(target, dtype=float) - position)),
+                        iterations=int(done), limited=bool(limited), tilt=tilt)
+
+
+@numba.njit(cache=True)
+def dls_ik(q: np.ndarray, target: np.ndarray, chain: tuple, tip_axis: np.ndarray,
+           lo: np.ndarray, hi: np.ndarray, pointing: np.ndarray, rest: np.ndarray,
+           has_rest: bool, steps: int, tolerance: float, singular_threshold: float,
+           damping: float, nullspace_gain: float, orientation_weight: float,
+           rest_weight: float, limit_barrier: float, max_joint_step: float
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, bool]:
+    """Damped least squares on the tool position with a null-space secondary task, compiled.
+
+    Each iteration: primary dq = J^T (J J^T + lambda^2 I)^-1 e (the SVD form
+    V diag(s / (s^2 + lambda^2)) U^T e), lambda^2 ramping in below the threshold singular value
+    (Nakamura, Chiaverini); secondary -gain (I - V V^T) grad, grad of the tool-axis error
+    (d a / d q_i = w_i x a), of the rest pose and of a quadratic barrier inside limit_barrier
+    of the (margin-reduced) limits; the step scaled to max_joint_step, then clamped to the
+    limits; the tool position and axis predicted to first order. Returns q, the predicted
+    position and axis, the iterations done and whether a step was limited.
+    """
+    offset_rot, offset_pos, axes, prismatic, tip = chain
+    n = q.shape[0]
+    q = q.copy()
+    limited = False
+    done = 0
+    position = np.zeros(3)
+    axis = np.zeros(3)
+    q_row = np.empty((1, n))
+    for _ in range(steps):
+        q_row[0] = q
+        rotations, origins = chain_frames(q_row, offset_rot, offset_pos, axes, prismatic)
+        jac = tip_jacobian(rotations, origins, axes, prismatic, tip)[0]
+        last = rotations[0, n - 1]
+        for a in range(3):
+            position[a] = origins[0, n - 1, a] + last[a, 0] * tip[0] + last[a, 1] * tip[1] \
+                + last[a, 2] * tip[2]
+            axis[a] = last[a, 0] * tip_axis[0] + last[a, 1] * tip_axis[1] \
+                + last[a, 2] * tip_axis[2]
+        error = target - position
+        if done > 0 and np.sqrt(np.sum(error * error)) < tolerance:
+            break
+        jl = jac[:3]
+        ja = jac[3:]
+        gram = np.zeros((3, 3))
+        for a in range(3):
+            for b in range(3):
+                for j in range(n):
+                    gram[a, b] += jl[a, j] * jl[b, j]
+        values, u = symmetric_eigen(gram)
+        s = np.sqrt(np.maximum(values, 0.0))
+        sigma_min = np.min(s)
+        lam2 = 0.0
+        if sigma_min < singular_threshold:
+            lam2 = (1.0 - (sigma_min / singular_threshold) ** 2) * damping ** 2
+        primary = np.zeros(n)
+        projector = np.eye(n)
+        for i in range(3):
+            ui = u[:, i]
+            projection = ui[0] * error[0] + ui[1] * error[1] + ui[2] * error[2]
+            weight = projection / (values[i] + lam2) if values[i] + lam2 > 0.0 else 0.0
+            jtu = np.zeros(n)
+            for j in range(n):
+                jtu[j] = jl[0, j] * ui[0] + jl[1, j] * ui[1] + jl[2, j] * ui[2]
+            primary += jtu * weight
+            if s[i] > 1e-9 * (np.max(s) + 1e-300):
+                vi = jtu / s[i]
+                projector -= np.outer(vi, vi)
+        # Secondary task gradient.
+        pointing_error = axis - pointing
+        grad = np.empty(n)
+        for i in range(n):
+            w = ja[:, i]
+            da0 = w[1] * axis[2] - w[2] * axis[1]
+            da1 = w[2] * axis[0] - w[0] * axis[2]
+            da2 = w[0] * axis[1] - w[1] * axis[0]
+            grad[i] = orientation_weight * (da0 * pointing_error[0] + da1 * pointing_error[1]
+                                            + da2 * pointing_error[2])
+            if has_rest:
+                grad[i] += rest_weight * (q[i] - rest[i])
+            low = min(q[i] - lo[i] - limit_barrier, 0.0)
+            high = max(q[i] - hi[i] + limit_barrier, 0.0)
+            grad[i] += (low + high) / (limit_barrier * limit_barrier)
+        dq = primary.copy()
+        for i in range(n):
+            for j in range(n):
+                dq[i] -= nullspace_gain * projector[i, j] * grad[j]
+        biggest = np.max(np.abs(dq))
+        if biggest > max_joint_step:
+            dq *= max_joint_step / biggest
+            limited = True
+        q_new = np.minimum(np.maximum(q + dq, lo), hi)
+        if np.any(q_new != q + dq):
+            limited = True
+        step = q_new - q
+        rate = np.zeros(3)
+        for a in range(3):
+            for j in range(n):
+                position[a] += jl[a, j] * step[j]
+                rate[a] += ja[a, j] * step[j]
+        axis = axis + np.array([rate[1] * axis[2] - rate[2] * axis[1],
+                                rate[2] * axis[0] - rate[0] * axis[2],
+                                rate[0] * axis[1] - rate[1] * axis[0]])
+        q = q_new
+        done += 1
+    return q, position, axis, done, limited
+
 
 def validate_ik_config(config: IkConfig, model: RobotModel) -> list[str]:
     """Return the reasons why an IK configuration is unusable for model (empty: accepted)."""

@@ -16,6 +16,7 @@ from ssarm_force_estimator.model.kernels import (
     chain_frames,
     newton_euler,
     spd_inverse,
+    symmetric_eigen,
     tip_jacobian,
 )
 
@@ -182,47 +183,8 @@ def smallest_singular_values(g: np.ndarray) -> np.ndarray:
                 for a in range(n):
                     s += g[k, a, i] * g[k, a, j]
                 gram[i, j] = s
-        out[k] = np.sqrt(max(smallest_eigenvalue(gram), 0.0))
+        out[k] = np.sqrt(max(np.min(symmetric_eigen(gram)[0]), 0.0))
     return out
-
-
-@numba.njit(cache=True)
-def smallest_eigenvalue(a: np.ndarray) -> float:
-    """Return the smallest eigenvalue of a symmetric matrix (m, m) by cyclic Jacobi rotations.
-
-    (numba's LAPACK bindings need scipy; for m <= 6 a few Jacobi sweeps are exact to rounding.)
-    """
-    m = a.shape[0]
-    w = a.copy()
-    for _ in range(50):
-        off = 0.0
-        for i in range(m):
-            for j in range(i + 1, m):
-                off += w[i, j] * w[i, j]
-        if off <= 1e-30 * (1.0 + np.sum(w * w)):
-            break
-        for p in range(m):
-            for q in range(p + 1, m):
-                if w[p, q] == 0.0:
-                    continue
-                theta = (w[q, q] - w[p, p]) / (2.0 * w[p, q])
-                t = np.sign(theta) / (abs(theta) + np.sqrt(theta * theta + 1.0))
-                if theta == 0.0:
-                    t = 1.0
-                c = 1.0 / np.sqrt(t * t + 1.0)
-                s = t * c
-                for k in range(m):   # columns p, q
-                    wkp, wkq = w[k, p], w[k, q]
-                    w[k, p] = c * wkp - s * wkq
-                    w[k, q] = s * wkp + c * wkq
-                for k in range(m):   # rows p, q
-                    wpk, wqk = w[p, k], w[q, k]
-                    w[p, k] = c * wpk - s * wqk
-                    w[q, k] = s * wpk + c * wqk
-    smallest = w[0, 0]
-    for i in range(1, m):
-        smallest = min(smallest, w[i, i])
-    return smallest
 
 
 @numba.njit(cache=True)

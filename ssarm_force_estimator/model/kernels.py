@@ -266,3 +266,48 @@ def spd_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         for j in range(m):
             x[i] += inverse[i, j] * b[j]
     return x
+
+
+@numba.njit(cache=True)
+def symmetric_eigen(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return eigenvalues (m,) and eigenvectors (columns, (m, m)) of a symmetric matrix.
+
+    Cyclic Jacobi rotations (numba's LAPACK bindings need scipy; for the m <= 6 matrices here a
+    few sweeps are exact to rounding). Eigenvalues in no particular order.
+    """
+    m = a.shape[0]
+    w = a.copy()
+    vectors = np.eye(m)
+    for _ in range(50):
+        off = 0.0
+        for i in range(m):
+            for j in range(i + 1, m):
+                off += w[i, j] * w[i, j]
+        if off <= 1e-30 * (1.0 + np.sum(w * w)):
+            break
+        for p in range(m):
+            for q in range(p + 1, m):
+                if w[p, q] == 0.0:
+                    continue
+                theta = (w[q, q] - w[p, p]) / (2.0 * w[p, q])
+                t = np.sign(theta) / (abs(theta) + np.sqrt(theta * theta + 1.0))
+                if theta == 0.0:
+                    t = 1.0
+                c = 1.0 / np.sqrt(t * t + 1.0)
+                s = t * c
+                for k in range(m):   # columns p, q
+                    wkp, wkq = w[k, p], w[k, q]
+                    w[k, p] = c * wkp - s * wkq
+                    w[k, q] = s * wkp + c * wkq
+                for k in range(m):   # rows p, q
+                    wpk, wqk = w[p, k], w[q, k]
+                    w[p, k] = c * wpk - s * wqk
+                    w[q, k] = s * wpk + c * wqk
+                for k in range(m):
+                    vkp, vkq = vectors[k, p], vectors[k, q]
+                    vectors[k, p] = c * vkp - s * vkq
+                    vectors[k, q] = s * vkp + c * vkq
+    values = np.empty(m)
+    for i in range(m):
+        values[i] = w[i, i]
+    return values, vectors

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 import contextlib
+import gc
 import sys
 
 import rclpy
@@ -66,6 +67,10 @@ def run_node(node_class: Callable[[], Node], name: str, args: list[str] | None =
     node = None
     try:
         node = node_class()
+        # Everything built so far lives as long as the node: keep the cyclic garbage collector
+        # from scanning it again (shorter collections, fewer pauses in a 1 kHz loop).
+        gc.collect()
+        gc.freeze()
         executor = make_executor(kind)
         executor.add_node(node)
         spin_until_shutdown(executor)

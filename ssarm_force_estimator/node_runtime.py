@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Callable
 import contextlib
 import gc
+import signal
 import sys
 
 import rclpy
@@ -46,6 +47,10 @@ def spin_until_shutdown(executor: Executor, context: Context | None = None,
             raise  # a real failure, not the context going away under a signal
 
 
+def _shutdown_by_rclpy(signum: int, frame: object) -> None:
+    """SIGINT: nothing to do here, rclpy's own handler has shut the context down."""
+
+
 def run_node(node_class: Callable[[], Node], name: str, args: list[str] | None = None,
              default_executor: str = 'events') -> int:
     """Run one node as a console script and return its exit status.
@@ -63,6 +68,11 @@ def run_node(node_class: Callable[[], Node], name: str, args: list[str] | None =
         print(f'{name}: unknown arguments {own} (only --executor {"|".join(EXECUTORS)} before '
               '--ros-args)', file=sys.stderr)
         return 2
+    # rclpy's SIGINT handler shuts the context down (which ends spin_until_shutdown) and then
+    # chains to Python's, whose KeyboardInterrupt would surface inside whatever callback runs;
+    # the EventsExecutor (C++) logs that as a FATAL callback exception. A Python-level handler
+    # that does nothing, installed before rclpy.init so that rclpy chains to it, avoids that.
+    signal.signal(signal.SIGINT, _shutdown_by_rclpy)
     rclpy.init(args=argv)
     node = None
     try:

@@ -1,6 +1,7 @@
 """Accuracy of every estimator method on the simulator, cases A-D, beside the paper's Table 2.
 
 Usage: .venv/bin/python benchmarks/estimator_accuracy.py [--duration 20] [--cases abcd]
+       .venv/bin/python benchmarks/estimator_accuracy.py --ablation   (case A, noise removed)
 
 For each disturbance case the simulator core (ssarm_sim.simulator) runs the `paper` scenario
 (smooth joint sines, Fig. 4-like force up to ~10 N, 10 % inertial mismatch of the true robot)
@@ -46,13 +47,15 @@ ROWS = [
 ]
 
 
-def simulate(case: str, scenario: str, duration: float, seed: int) -> dict[str, np.ndarray]:
+def simulate(case: str, scenario: str, duration: float, seed: int,
+             overrides: dict | None = None) -> dict[str, np.ndarray]:
     """Run the simulator core and return the recorded arrays."""
     from ssarm_sim.simulator import SimConfig, Simulator
 
     root = config_dir()
     cfg = SimConfig.from_yaml(str(root / 'sim.yaml'), str(root / f'case_{case}.yaml'),
-                              overrides={'scenario': scenario, 'seed': seed})
+                              overrides={'scenario': scenario, 'seed': seed,
+                                         **(overrides or {})})
     sim = Simulator(cfg)
     try:
         steps = [sim.step() for _ in range(round(duration / cfg.dt))]
@@ -82,16 +85,55 @@ def group_delay(config: EstimatorConfig, frequency: float = 1.0) -> float:
     return config.filter_order * math.atan(w / wc) / w
 
 
+# Where the error of case A comes from: the same runs with parts of the noise switched off.
+ABLATIONS = [
+    ('case A as simulated', {}),
+    ('no link disturbance', {'disturbance_std': [0.0] * 4}),
+    ('no disturbance, no velocity noise', {'disturbance_std': [0.0] * 4,
+                                           'velocity_noise_std': 0.0}),
+    ('noise-free (no disturbance, no sensor noise)', {
+        'disturbance_std': [0.0] * 4, 'velocity_noise_std': 0.0, 'jts_noise_std': [0.0] * 4,
+        'jts_resolution': 0.0}),
+]
+UNFILTERED = {'method': 'sise', 'cutoff': 500.0, 'filter_order': 1}
+
+
+def ablation(model: RobotModel, base: EstimatorConfig, duration: float, seed: int) -> None:
+    """Print case A's error with parts of the noise removed, default vs unfiltered estimator."""
+    print('\nCase A ablation (calibrated on a free run with the same noise): default '
+          f'kalman ({base.cutoff:g} Hz x {base.filter_order}) vs well-posed sise with a '
+          '500 Hz single-section filter (no smoothing to speak of)')
+    print(f'{"simulated":46s} | {"default":>17s} | {"unfiltered sise":>17s}')
+    for label, overrides in ABLATIONS:
+        paper = simulate('a', 'paper', duration, seed, overrides)
+        free = simulate('a', 'free', duration, seed + 100, overrides)
+        cells = []
+        for config in (base, base.replace(**UNFILTERED)):
+            est = make_estimator(model, config)
+            est.set_calibrating(True)
+            est.update_batch(free['t'], free['q'], free['qd'], free['effort'])
+            est.set_calibrating(False)
+            rmse, percent, _ = score(est.update_batch(paper['t'], paper['q'], paper['qd'],
+                                                      paper['effort']), paper)
+            cells.append(f'{rmse:6.3f} N {percent:5.2f} %')
+        print(f'{label:46s} | {" | ".join(cells)}')
+
+
 def main() -> None:
     """Run the benchmark and print the tables."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--duration', type=float, default=20.0, help='s of each sim run')
     parser.add_argument('--cases', default='abcd')
     parser.add_argument('--seed', type=int, default=1)
+    parser.add_argument('--ablation', action='store_true',
+                        help='only the case A ablation (which noise costs how much)')
     args = parser.parse_args()
     warnings.simplefilter('ignore', UserWarning)
     model = RobotModel.from_urdf(default_urdf_path(), 'base_link', 'tool0')
     base = EstimatorConfig.from_yaml(config_dir() / 'estimator.yaml')
+    if args.ablation:
+        ablation(model, base, args.duration, args.seed)
+        return
     print(f'estimator defaults: config/estimator.yaml (method {base.method}, cutoff '
           f'{base.cutoff} Hz x {base.filter_order}, analytic delay at 1 Hz '
           f'{group_delay(base) * 1e3:.1f} ms)')

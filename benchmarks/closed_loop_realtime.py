@@ -7,8 +7,8 @@ lockstep: the simulator is paced at R x wall-clock time and steps whether or not
 has answered) beside an `ssarm_record` of the ground truth, the estimate and the task phase (a
 fourth process), then judges the run from that bag as `make demo` does (tools.wiping_demo:
 ground-truth contact force from 1 s after the first contact to 1 s before lift-off) and counts
-what real time costs: the controller's watchdog holds (no wrench fresher than 20 ms of sim
-time).
+what real time costs: JointStates no command answered (the simulator's shutdown summary) and
+the controller's watchdog holds (no wrench fresher than 20 ms of sim time).
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import argparse
 import os
 from pathlib import Path
 import random
+import re
 import shutil
 import signal
 import subprocess
@@ -89,10 +90,13 @@ def run(rate: float, feedback: str, workdir: Path) -> str:
             recorder.wait(timeout=30)
     trace, counts = trace_from_bag(bag)
     result = evaluate(trace, feedback, 'admittance')
+    summary = re.search(r'published (\d+) JointStates; (\d+) \(([\d.]+) %\) answered',
+                        log.read_text())
+    answered = f'{summary.group(3)} % of {summary.group(1)}' if summary else 'n/a'
     return (f'| {rate:g} | {feedback} | {code} | {result.final_phase} | {wall:.1f} | '
             f'{trace.last_stamp:.1f} | {result.mean_force:.3f} | {result.rms_percent:.2f} | '
             f'{result.min_force:.3f} | {result.lost_contact_samples} | '
-            f'{result.estimator_rmse_z:.3f} | {counts["holds"]} |')
+            f'{result.estimator_rmse_z:.3f} | {answered} | {counts["holds"]} |')
 
 
 def main() -> None:
@@ -111,15 +115,18 @@ def main() -> None:
     print(f'wiping task, separate processes, no lockstep; load average {load:.2f}, '
           f'{os.cpu_count()} cores')
     print('| RTF | feedback | exit | final phase | wall s | sim s | mean F [N] | RMS err [% of '
-          '2 N] | min F [N] | lost contact | estimator RMSE z [N] | holds |')
-    print('|---|---|---|---|---|---|---|---|---|---|---|---|')
+          '2 N] | min F [N] | lost contact | estimator RMSE z [N] | JointStates answered | '
+          'holds |')
+    print('|---|---|---|---|---|---|---|---|---|---|---|---|---|')
     try:
         for rate in (float(r) for r in args.rates.split(',')):
             print(run(rate, args.feedback, workdir), flush=True)
     finally:
         if args.keep is None:
             shutil.rmtree(workdir, ignore_errors=True)
-    print('holds: entries into the watchdog hold (no wrench fresher than 20 ms of sim time)')
+    print('answered: JointStates for which the simulator received a /joint_commands of the same '
+          'stamp (its shutdown log); holds: entries into the watchdog hold (no wrench fresher '
+          'than 20 ms of sim time)')
 
 
 if __name__ == '__main__':

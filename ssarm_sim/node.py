@@ -90,6 +90,9 @@ def _stamp(t: float) -> tuple[int, int]:
     return divmod(round(t * 1e9), 1_000_000_000)
 
 
+ANSWER_WINDOW = 1000   # published stamps remembered for the answered count (1 s at 1 kHz)
+
+
 class SimNode(Node):
     """Publishes the simulated robot's sensors and follows /joint_commands."""
 
@@ -128,6 +131,11 @@ class SimNode(Node):
         self._warned: dict[str, tuple[float, int]] = {}
         self.rejected_commands = 0
         self.lockstep_timeouts = 0
+        # Which published JointStates a /joint_commands answered (by stamp), for the summary
+        # logged at shutdown: in real time nothing waits, so this is how a run shows its rate.
+        self.published_states = 0
+        self.answered_states = 0
+        self._unanswered: dict[tuple[int, int], None] = {}
         self._restart()
         self._timer = self.create_timer(self._timer_period(), self._on_timer,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -267,6 +275,10 @@ class SimNode(Node):
         if (self.sim.step_count - 1) % int(self._node_values['clock_decimation']) == 0:
             self._clock_pub.publish(encode_clock(sec, nanosec))
         self._last_stamp = (sec, nanosec)
+        self.published_states += 1
+        self._unanswered[self._last_stamp] = None
+        if len(self._unanswered) > ANSWER_WINDOW:   # older than that counts as unanswered
+            del self._unanswered[next(iter(self._unanswered))]
         self._answered = False
         self._waiting_since = time.monotonic()
 
@@ -342,6 +354,8 @@ class SimNode(Node):
                            f'clamped to {clamped}')
             self._command, self._command_velocity = clamped, velocity
         stamp = (sec, nanosec)
+        if self._unanswered.pop(stamp, False) is None:
+            self.answered_states += 1
         if self._node_values['lockstep'] and not self._answered and stamp == self._last_stamp:
             self._answered = True
             if self._due_steps() > 0:
@@ -367,7 +381,14 @@ class SimNode(Node):
         return response
 
     def destroy_node(self) -> None:
-        """Close the simulator with the node."""
+        """Log what the run did, close the simulator with the node."""
+        if self.published_states:
+            share = 100.0 * self.answered_states / self.published_states
+            self.get_logger().info(
+                f'published {self.published_states} JointStates; {self.answered_states} '
+                f'({share:.2f} %) answered by a /joint_commands of the same stamp; '
+                f'{self.lockstep_timeouts} lockstep timeouts, {self.rejected_commands} '
+                'commands rejected')
         self.sim.close()
         super().destroy_node()
 

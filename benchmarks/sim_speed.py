@@ -146,7 +146,7 @@ def main() -> None:
           'JointStates received |')
     print('|---|---|---|---|---|---|---|')
     for case in cases:
-        for subscriber, batch in ((False, 20), (True, 1), (True, 20)):
+        for subscriber, batch in ((False, 20), (True, 1), (True, 20), (True, 100)):
             rtf, rtf_cpu, us, received = bench_node(case, batch, args.node_seconds, subscriber)
             print(f'| {case.upper()} | {"other process" if subscriber else "none"} | {batch} | '
                   f'{rtf:.1f} | {rtf_cpu:.1f} | {us:.0f} | {received if subscriber else "-"} |')

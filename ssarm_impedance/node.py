@@ -50,6 +50,7 @@ from ssarm_force_estimator.resources import default_urdf_path
 from ssarm_impedance.config import PARAMS, ImpedanceConfig
 from ssarm_impedance.controller import NORMAL, ImpedanceController, Phase
 
+QUEUE_DEPTH = 100   # samples (0.1 s at 1 kHz) queued per input while a callback runs
 WRENCH_TOPICS = {'estimated': '/estimated_wrench', 'ft_sensor': '/ft_sensor/wrench'}
 WARN_PERIOD = 2.0  # s of wall time between repeats of one kind of warning
 
@@ -104,11 +105,16 @@ class ImpedanceNode(Node):
         self._desired = np.zeros(6)
         self._joint_decoder = JointStateDecoder()
         self._wrench_decoder = WrenchDecoder()
-        self.create_subscription(JointState, '/joint_states', self._on_joint_state,
-                                 qos_profile_sensor_data, raw=True)
+        # Sensor-data QoS (best effort), but a deeper queue than its 5 samples: after a stall
+        # of a few ms the backlog is answered in order (each sample carries its own stamp)
+        # rather than dropped, so that every JointState gets its command.
+        sensor = QoSProfile(depth=QUEUE_DEPTH, reliability=qos_profile_sensor_data.reliability,
+                            durability=qos_profile_sensor_data.durability)
+        self.create_subscription(JointState, '/joint_states', self._on_joint_state, sensor,
+                                 raw=True)
         if config.feedback in WRENCH_TOPICS:
             self.create_subscription(WrenchStamped, WRENCH_TOPICS[config.feedback],
-                                     self._on_wrench, qos_profile_sensor_data, raw=True)
+                                     self._on_wrench, sensor, raw=True)
             self.create_timer(0.005, self._on_timer)
         self.create_service(Trigger, '~/start', self._on_start)
         self._tare_client = None

@@ -136,6 +136,7 @@ class SimNode(Node):
         self.published_states = 0
         self.answered_states = 0
         self._unanswered: dict[tuple[int, int], None] = {}
+        self._before_first_answer: int | None = None
         self._restart()
         self._timer = self.create_timer(self._timer_period(), self._on_timer,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -356,6 +357,8 @@ class SimNode(Node):
         stamp = (sec, nanosec)
         if self._unanswered.pop(stamp, False) is None:
             self.answered_states += 1
+            if self._before_first_answer is None:   # what discovery cost at the start
+                self._before_first_answer = self.published_states - 1
         if self._node_values['lockstep'] and not self._answered and stamp == self._last_stamp:
             self._answered = True
             if self._due_steps() > 0:
@@ -386,7 +389,8 @@ class SimNode(Node):
             share = 100.0 * self.answered_states / self.published_states
             self.get_logger().info(
                 f'published {self.published_states} JointStates; {self.answered_states} '
-                f'({share:.2f} %) answered by a /joint_commands of the same stamp; '
+                f'({share:.2f} %) answered by a /joint_commands of the same stamp '
+                f'({self._before_first_answer or 0} before the first answer); '
                 f'{self.lockstep_timeouts} lockstep timeouts, {self.rejected_commands} '
                 'commands rejected')
         self.sim.close()

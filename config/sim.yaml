@@ -17,6 +17,7 @@ ssarm_sim:
     #                              subscribers keep up; raise it when the sim has its own process)
     wait_for_subscribers: 0      # do not start before /joint_states has this many subscribers
     #                              (in lockstep also a /joint_commands publisher)
+    wait_for_commands: false     # also wait for a /joint_commands publisher outside lockstep
     warn_period: 2.0             # wall s between repeated warnings of one kind
 
     # --- simulation -------------------------------------------------------------------------

@@ -16,7 +16,7 @@ N_JOINTS = 4
 NODE_ONLY_KEYS = frozenset({
     'use_sim_time', 'real_time_factor', 'lockstep', 'lockstep_timeout', 'qos_depth',
     'qos_reliable', 'frame_id', 'clock_decimation', 'timer_period', 'max_batch_steps',
-    'warn_period', 'wait_for_subscribers',
+    'warn_period', 'wait_for_subscribers', 'wait_for_commands',
 })
 
 # Keys holding one value per joint; a scalar given to from_dict is broadcast to all joints.

@@ -57,6 +57,9 @@ NODE_PARAMETERS: dict[str, tuple[Any, str, tuple[float, float] | None, bool]] = 
                         (1, 100000), False),
     'wait_for_subscribers': (0, 'do not start before /joint_states has this many subscribers '
                              '(in lockstep also a /joint_commands publisher)', (0, 1000), False),
+    'wait_for_commands': (False, 'with wait_for_subscribers > 0, also wait for a '
+                          '/joint_commands publisher when not in lockstep (a closed loop in '
+                          'real time: the first states are then answered too)', None, False),
     'warn_period': (2.0, 'wall seconds between repeated warnings of one kind', (0.0, 3600.0),
                     False),
 }
@@ -122,7 +125,8 @@ class SimNode(Node):
         self._wrench_pub = self.create_publisher(WrenchStamped, '/ft_sensor/wrench', qos)
         self._clock_pub = self.create_publisher(ClockMsg, '/clock', qos)
         self._command_decoder = JointStateDecoder()
-        self.create_subscription(JointState, '/joint_commands', self._on_command, qos, raw=True)
+        self._command_sub = self.create_subscription(JointState, '/joint_commands',
+                                                     self._on_command, qos, raw=True)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self._frame_id = str(values['frame_id'])
         self._qos_depth = int(values['qos_depth'])
@@ -212,7 +216,9 @@ class SimNode(Node):
         self._anchor()
 
     def _subscribers_ready(self) -> bool:
-        """True once /joint_states has enough readers (lockstep: and a /joint_commands writer).
+        """True once /joint_states has enough readers and, if asked, a command writer.
+
+        (In lockstep or with wait_for_commands: a /joint_commands publisher matched.)
 
         Waiting for a known /joint_commands publisher too keeps the answer to the first state
         from being lost to discovery.
@@ -222,7 +228,10 @@ class SimNode(Node):
             return True
         if self._joint_pub.get_subscription_count() < wanted:
             return False
-        return not self._node_values['lockstep'] or self.count_publishers('/joint_commands') > 0
+        commander = self._node_values['lockstep'] or self._node_values['wait_for_commands']
+        # Matched to this subscription, not merely seen in the graph: a command sent before the
+        # match would be lost.
+        return not commander or self._command_sub.get_publisher_count() > 0
 
     def _timer_period(self) -> float:
         """Wall period of the stepping timer: always ready when running as fast as possible."""

@@ -71,7 +71,7 @@ def graph(feedback: str = 'estimated', gui: bool = False,
     # The estimator and the controller read /joint_states: the first step waits for both to
     # be matched (and for the command publisher), so no answer is lost to discovery.
     sim = {'scenario': 'wiping', 'lockstep': True, 'real_time_factor': 0.0,
-           'wait_for_subscribers': 2}
+           'wait_for_subscribers': 2, 'wait_for_commands': True}
     if gui:
         sim['gui'] = True
     return [

@@ -98,7 +98,7 @@ class ImpedanceNode(Node):
                                history=HistoryPolicy.KEEP_LAST)
         self.state_pub = self.create_publisher(String, '~/state', state_qos)
         self.desired_pub = self.create_publisher(WrenchStamped, '~/desired_wrench', 10)
-        self.command_pub = self.create_publisher(JointState, '/joint_commands', 10)
+        self.command_pub = self.create_publisher(JointState, '/joint_commands', QUEUE_DEPTH)
         # Raw subscriptions and publications: CDR bytes decoded and encoded by cdr.py.
         self._command_encoder = JointStateEncoder(tuple(self.model.joint_names), fields=1)
         self._desired_encoder = WrenchEncoder(config.base_link)

@@ -94,6 +94,7 @@ def _stamp(t: float) -> tuple[int, int]:
 
 
 ANSWER_WINDOW = 1000   # published stamps remembered for the answered count (1 s at 1 kHz)
+COMMAND_QUEUE_DEPTH = 100   # least depth of the /joint_commands subscription
 
 
 class SimNode(Node):
@@ -125,8 +126,13 @@ class SimNode(Node):
         self._wrench_pub = self.create_publisher(WrenchStamped, '/ft_sensor/wrench', qos)
         self._clock_pub = self.create_publisher(ClockMsg, '/clock', qos)
         self._command_decoder = JointStateDecoder()
+        # Commands queue while a stepping callback runs (up to qos_depth catch-up steps in real
+        # time, each answered): a deeper queue than the publishers' keeps them all.
+        command_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST,
+                                 depth=max(COMMAND_QUEUE_DEPTH, int(values['qos_depth'])),
+                                 reliability=qos.reliability)
         self._command_sub = self.create_subscription(JointState, '/joint_commands',
-                                                     self._on_command, qos, raw=True)
+                                                     self._on_command, command_qos, raw=True)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self._frame_id = str(values['frame_id'])
         self._qos_depth = int(values['qos_depth'])

@@ -9,7 +9,8 @@ executor: share of samples answered after the first answer (discovery), round-tr
 estimator) p50/p99, the estimator's in-node latency (callback start -> publish done, from its
 ~/status) and the CPU of the estimator process (utime + stime from /proc over the run, % of one
 core). The relay rows replace the estimator by a node that answers each JointState with an empty
-WrenchStamped: what rclpy and DDS cost on this machine before any estimation.
+WrenchStamped: what rclpy and DDS cost on this machine before any estimation (relay-raw: raw
+bytes in and out, as the estimator does).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import argparse
 import os
 from pathlib import Path
 import random
+import struct
 import subprocess
 import sys
 import threading
@@ -142,6 +144,7 @@ def relay(executor: str) -> None:
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
+    from ssarm_force_estimator.cdr import WrenchEncoder
     from ssarm_force_estimator.node_runtime import make_executor, spin_until_shutdown
 
     rclpy.init()
@@ -154,9 +157,18 @@ def relay(executor: str) -> None:
         out.header.frame_id = 'base_link'
         pub.publish(out)
 
+    encoder = WrenchEncoder('base_link')
+    zeros = np.zeros(6)
+
+    def on_raw(raw: bytes) -> None:     # the estimator's I/O path, without the estimation
+        sec, nanosec = struct.unpack_from('<iI', raw, 4)
+        pub.publish(encoder.encode(sec, nanosec, zeros))
+
+    raw = executor.startswith('raw-')
     qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-    node.create_subscription(JointState, '/joint_states', on_joint_state, qos)
-    spinner = make_executor(executor, None)
+    node.create_subscription(JointState, '/joint_states', on_raw if raw else on_joint_state, qos,
+                             raw=raw)
+    spinner = make_executor(executor.removeprefix('raw-'), None)
     spinner.add_node(node)
     try:
         spin_until_shutdown(spinner)
@@ -169,7 +181,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--duration', type=float, default=60.0)
     parser.add_argument('--rate', type=float, default=1000.0)
-    parser.add_argument('--executors', default='single,events,relay-single,relay-events')
+    parser.add_argument('--executors',
+                        default='single,events,relay-single,relay-events,relay-raw-events')
     parser.add_argument('--method', default='kalman')
     parser.add_argument('--one', help=argparse.SUPPRESS)     # internal: run one executor
     parser.add_argument('--relay', help=argparse.SUPPRESS)   # internal: be the relay node

@@ -19,7 +19,6 @@ import argparse
 import os
 from pathlib import Path
 import random
-import struct
 import subprocess
 import sys
 import threading
@@ -144,7 +143,7 @@ def relay(executor: str) -> None:
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
-    from ssarm_force_estimator.cdr import WrenchEncoder
+    from ssarm_force_estimator.cdr import WrenchEncoder, decode_stamp
     from ssarm_force_estimator.node_runtime import make_executor, spin_until_shutdown
 
     rclpy.init()
@@ -161,8 +160,7 @@ def relay(executor: str) -> None:
     zeros = np.zeros(6)
 
     def on_raw(raw: bytes) -> None:     # the estimator's I/O path, without the estimation
-        sec, nanosec = struct.unpack_from('<iI', raw, 4)
-        pub.publish(encoder.encode(sec, nanosec, zeros))
+        pub.publish(encoder.encode(*decode_stamp(raw), zeros))
 
     raw = executor.startswith('raw-')
     qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)

@@ -364,12 +364,20 @@ class WrenchDecoder:
         return sec, nanosec, frame, np.frombuffer(raw, dtype='<f8', count=6, offset=start)
 
 
+def decode_stamp(raw: bytes) -> tuple[int, int]:
+    """Return (sec, nanosec) of a message that starts with a stamp (any Header'd one, Clock)."""
+    if len(raw) < 12 or raw[1] != 1:
+        raise MessageError('not a little-endian CDR message with a stamp')
+    return _STAMP.unpack_from(raw, 4)
+
+
 def encode_clock(sec: int, nanosec: int) -> bytes:
     """Return a rosgraph_msgs/Clock message's bytes."""
     return _CLOCK.pack(0x100, 0, sec, nanosec)
 
 
 _CLOCK = struct.Struct('<HHiI')
+_STAMP = struct.Struct('<iI')
 
 
 class JointStateDecoder:

@@ -191,6 +191,7 @@ class EstimatorNode(Node):
                 self._index_cache.clear()
             self.config = config
             self._frame_id = config.base_link if config.frame == 'base' else config.tip_link
+            self._encoder = WrenchEncoder(self._frame_id)
         except ValueError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         self.get_logger().info(f'parameters {sorted(changed)} set')
@@ -252,8 +253,6 @@ class EstimatorNode(Node):
         if not np.all(np.isfinite(wrench)):
             return self._skip('nonfinite', 'non-finite estimate not published (estimator reset)',
                               reset=True)
-        if self._encoder.frame_id != self._frame_id:
-            self._encoder = WrenchEncoder(self._frame_id)
         self._pub.publish(self._encoder.encode(sec, nanosec, wrench))
         self.published += 1
         self._latency.add(time.perf_counter() - started)

@@ -134,10 +134,9 @@ class SimNode(Node):
         self._command_sub = self.create_subscription(JointState, '/joint_commands',
                                                      self._on_command, command_qos, raw=True)
         self.create_service(Trigger, '~/reset', self._on_reset)
-        self._frame_id = str(values['frame_id'])
         self._qos_depth = int(values['qos_depth'])
         self._joint_encoder = JointStateEncoder(tuple(self.sim.joint_names))
-        self._wrench_encoder = WrenchEncoder(self._frame_id)
+        self._wrench_encoder = WrenchEncoder(str(values['frame_id']))   # read-only
         self._warned: dict[str, tuple[float, int]] = {}
         self.rejected_commands = 0
         self.lockstep_timeouts = 0
@@ -285,8 +284,6 @@ class SimNode(Node):
         # Raw CDR bytes from templates (cdr.py): no message objects to fill and convert.
         self._joint_pub.publish(self._joint_encoder.encode(
             sec, nanosec, sample.q.tolist(), sample.qd.tolist(), sample.effort.tolist()))
-        if self._wrench_encoder.frame_id != self._frame_id:
-            self._wrench_encoder = WrenchEncoder(self._frame_id)
         self._wrench_pub.publish(self._wrench_encoder.encode(sec, nanosec, sample.wrench))
         if (self.sim.step_count - 1) % int(self._node_values['clock_decimation']) == 0:
             self._clock_pub.publish(encode_clock(sec, nanosec))

@@ -76,10 +76,9 @@ class Regressor:
         out += np.einsum('...kai,...kab,...kb->...ik', ang, inertia_world, rot)
         return out
 
-    def __call__(self, q: np.ndarray, qd: np.ndarray,
-                 gravity_block: np.ndarray | None = None,
-                 qdd: np.ndarray | None = None) -> np.ndarray:
-        """Return Y(q, qd, qdd) (..., n, p); a precomputed gravity regressor saves a pass."""
+    def __call__(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray | None = None
+                 ) -> np.ndarray:
+        """Return Y(q, qd, qdd) (..., n, p); without qdd the inertia columns are zero."""
         q = np.asarray(q, dtype=float)
         qd = np.asarray(qd, dtype=float)
         n = self.model.n
@@ -90,8 +89,7 @@ class Regressor:
             if term == 'offset':
                 blocks.append(np.broadcast_to(eye, (*batch, n, n)))
             elif term == 'gravity':
-                blocks.append(self.gravity_regressor(q) if gravity_block is None
-                              else gravity_block)
+                blocks.append(self.gravity_regressor(q))
             elif term == 'inertia':
                 acc = np.zeros_like(qd) if qdd is None else qdd
                 blocks.append(self.inertia_regressor(q, acc))
@@ -132,7 +130,7 @@ class Regressor:
 
     def correction(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, theta: np.ndarray,
                    frames: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
-        """Return Y(q, qd, qdd) theta (N, n) without forming Y (equal to `self(...) @ theta`)."""
+        """Return Y(q, qd, qdd) theta (N, n) without forming Y: `self(q, qd, qdd) @ theta`."""
         model = self.model
         rotations, origins = frames if frames is not None else model.joint_frames(q)
         qd = np.ascontiguousarray(qd, dtype=float)

@@ -50,12 +50,11 @@ class ResidualPipeline:
         if order not in (1, 2):
             raise ValueError(f'filter order must be 1 or 2, got {order}')
         self.order = order
-        self.regressor = regressor
-        self.size = regressor.size if regressor is not None else 0
+        # No calibration: an empty regressor (size 0) keeps one code path.
+        self.regressor = regressor if regressor is not None else Regressor(model, (), 1.0)
+        self.size = self.regressor.size
         self.state: dict[str, np.ndarray] | None = None
         self._chain = model.kernel_chain()
-        if self.regressor is None:
-            self.regressor = Regressor(model, (), 1.0)
         self.reset()
         self.keep_acceleration = False   # filter qdd too (only the paper's eq. 10 needs it)
 
@@ -91,8 +90,6 @@ class ResidualPipeline:
         L[Y] (N, n, p) is filtered only when `keep_regressor` (a fit is collecting samples);
         otherwise only the n-vector L[Y theta] is, which is far cheaper.
         """
-        model = self.model
-        n_samples, n = q.shape
         fresh = self.state is None
         dt = np.array(dt, dtype=float, copy=True)
         alpha = lowpass_alpha(dt, self.cutoff)
@@ -100,77 +97,16 @@ class ResidualPipeline:
             dt[0] = 1.0
             alpha[0] = 1.0
         st = self.state if not fresh else {}
-        use_regressor = self.regressor is not None and self.size > 0 and (
-            keep_regressor or bool(theta.any()))
-        if self.form == 'acceleration':
-            return self._run_acceleration(dt, alpha, q, qd, tau, theta, keep_regressor,
-                                          use_regressor, fresh, st)
-        frames = model.joint_frames(q)   # one walk of the chain for every model term below
-        jac = model.jacobian(q, frames)
-        qd_prev = qd[0] if fresh else st['qd']
-        qdd_raw = (qd - np.concatenate([qd_prev[None], qd[:-1]])) / dt[:, None]
-        ly = None
-        new_state: dict[str, np.ndarray] = {}
-        if use_regressor:
-            if keep_regressor:   # a fit collects samples: the whole regressor is needed
-                y = self.regressor(q, qd, None, qdd_raw)
-                ly_prev = st['ly'] if not fresh and 'ly' in st else y[0]
-                ly = lowpass(y, alpha, ly_prev)
-                correction = ly @ theta
-                new_state['ly'] = ly[-1].copy()
-            else:
-                yt = self.regressor.correction(q, qd, qdd_raw, theta, frames)
-                correction = lowpass(yt, alpha, st['lyt'] if 'lyt' in st else yt[0])
-            new_state['lyt'] = correction[-1].copy()
-        else:
-            correction = np.zeros((n_samples, n))
-        if self.keep_acceleration:
-            qdd_f = lowpass(qdd_raw, alpha, np.zeros(n) if fresh else st['qdd'])
-            new_state['qdd'] = qdd_f[-1].copy()
-        else:
-            qdd_f = qdd_raw
-        new_state['qd'] = qd[-1].copy()
-        if self.form == 'acceleration':
-            if self.compensation == 'full':
-                model_tau = model.rnea(q, qd, qdd_raw, frames=frames)
-            else:
-                model_tau = qdd_raw * self.m_bar
-                if self.compensation == 'gravity':
-                    model_tau = model_tau + model.gravity_torques(q, frames)
-            x = model_tau - tau
-            residual = lowpass(x, alpha, x[0] if fresh else st['r'])
-            new_state['r'] = residual[-1].copy()
-        else:
-            mass = model.mass_matrix(q, frames)
-            momentum = np.einsum('kij,kj->ki', mass, qd)
-            bias = model.rnea(q, qd, np.zeros_like(qd), frames=frames)   # C qd + G
-            grav = model.gravity_torques(q, frames)
-            mass_prev = mass[0] if fresh else st['mass']
-            mass_dot = (mass - np.concatenate([mass_prev[None], mass[:-1]])) / dt[:, None, None]
-            ct_qd = np.einsum('kij,kj->ki', mass_dot, qd) - (bias - grav)
-            known = tau + ct_qd - grav
-            p_prev = momentum[0] if fresh else st['p']
-            dp = derivative(momentum, dt, alpha, p_prev, np.zeros(n) if fresh else st['dp'])
-            lk = lowpass(known, alpha, known[0] if fresh else st['known'])
-            residual = dp - lk
-            new_state.update(mass=mass[-1].copy(), p=momentum[-1].copy(), dp=dp[-1].copy(),
-                             known=lk[-1].copy())
-        if self.order == 2:
-            # Second section of the critically damped low-pass, applied to every output alike.
-            def stage(name: str, x: np.ndarray) -> np.ndarray:
-                y = lowpass(x, alpha, x[0] if fresh or name not in st else st[name])
-                new_state[name] = y[-1].copy()
-                return y
-            residual = stage('r2', residual)
-            if use_regressor:
-                correction = stage('c2', correction)
-            if self.keep_acceleration:
-                qdd_f = stage('qdd2', qdd_f)
-            if ly is not None:
-                ly = stage('ly2', ly)
-        self.state = new_state
-        return Signals(jacobian=jac, residual=residual, correction=correction, regressor=ly,
-                       qdd=qdd_f, tau=tau)
+        use_regressor = self.size > 0 and (keep_regressor or bool(theta.any()))
+        run = self._run_acceleration if self.form == 'acceleration' else self._run_momentum
+        return run(dt, alpha, q, qd, tau, theta, keep_regressor, use_regressor, fresh, st)
+
+    def _kernel_arguments(self, alpha: np.ndarray, theta: np.ndarray, correct: bool) -> tuple:
+        """kernels.acceleration_residual's arguments after (q, qd, tau, dt)."""
+        terms = self.regressor.correction_terms(theta if correct else None)
+        return (np.ascontiguousarray(alpha), self._chain, self.model.kernel_bodies(),
+                kernels.COMPENSATIONS[self.compensation], self.m_bar, correct, terms,
+                self.order, self.kernel_state, self.kernel_primed)
 
     def steady_arguments(self, dt: np.ndarray, theta: np.ndarray) -> tuple | None:
         """Return kernels.acceleration_residual's arguments after (q, qd, tau, dt), or None.
@@ -180,11 +116,8 @@ class ResidualPipeline:
         """
         if self.state is None or self.form != 'acceleration' or self.keep_acceleration:
             return None
-        correct = self.size > 0 and bool(theta.any())
-        terms = self.regressor.correction_terms(theta if correct else None)
-        return (lowpass_alpha(dt, self.cutoff), self._chain, self.model.kernel_bodies(),
-                kernels.COMPENSATIONS[self.compensation], self.m_bar, correct, terms,
-                self.order, self.kernel_state, self.kernel_primed)
+        return self._kernel_arguments(lowpass_alpha(dt, self.cutoff), theta,
+                                      self.size > 0 and bool(theta.any()))
 
     def _run_acceleration(self, dt: np.ndarray, alpha: np.ndarray, q: np.ndarray,
                           qd: np.ndarray, tau: np.ndarray, theta: np.ndarray,
@@ -196,17 +129,13 @@ class ResidualPipeline:
         correction is L[Y] theta, which equals the compiled L[Y theta] (the filter is linear).
         """
         n = self.model.n
-        correct = use_regressor and not keep_regressor
-        terms = self.regressor.correction_terms(theta if correct else None)
         jac, residual, correction, qdd_raw = kernels.acceleration_residual(
-            _rows(q), _rows(qd), _rows(tau), np.ascontiguousarray(dt),
-            np.ascontiguousarray(alpha), self._chain, self.model.kernel_bodies(),
-            kernels.COMPENSATIONS[self.compensation], self.m_bar, correct, terms, self.order,
-            self.kernel_state, self.kernel_primed)
+            _floats(q), _floats(qd), _floats(tau), dt,
+            *self._kernel_arguments(alpha, theta, use_regressor and not keep_regressor))
         new_state: dict[str, np.ndarray] = {}
         ly = None
         if use_regressor and keep_regressor:
-            y = self.regressor(q, qd, None, qdd_raw)
+            y = self.regressor(q, qd, qdd_raw)
             ly = lowpass(y, alpha, st['ly'] if not fresh and 'ly' in st else y[0])
             new_state['ly'] = ly[-1].copy()
             correction = ly @ theta
@@ -228,6 +157,62 @@ class ResidualPipeline:
         return Signals(jacobian=jac, residual=residual, correction=correction, regressor=ly,
                        qdd=qdd_f, tau=tau)
 
+    def _run_momentum(self, dt: np.ndarray, alpha: np.ndarray, q: np.ndarray,
+                      qd: np.ndarray, tau: np.ndarray, theta: np.ndarray,
+                      keep_regressor: bool, use_regressor: bool, fresh: bool,
+                      st: dict[str, np.ndarray]) -> Signals:
+        """The momentum form (numpy, vectorised over the chunk)."""
+        model = self.model
+        n_samples, n = q.shape
+        frames = model.joint_frames(q)   # one walk of the chain for every model term below
+        jac = model.jacobian(q, frames)
+        qd_prev = qd[0] if fresh else st['qd']
+        qdd_raw = (qd - np.concatenate([qd_prev[None], qd[:-1]])) / dt[:, None]
+        ly = None
+        new_state: dict[str, np.ndarray] = {}
+        if use_regressor:
+            if keep_regressor:   # a fit collects samples: the whole regressor is needed
+                y = self.regressor(q, qd, qdd_raw)
+                ly_prev = st['ly'] if not fresh and 'ly' in st else y[0]
+                ly = lowpass(y, alpha, ly_prev)
+                correction = ly @ theta
+                new_state['ly'] = ly[-1].copy()
+            else:
+                yt = self.regressor.correction(q, qd, qdd_raw, theta, frames)
+                correction = lowpass(yt, alpha, st['lyt'] if 'lyt' in st else yt[0])
+            new_state['lyt'] = correction[-1].copy()
+        else:
+            correction = np.zeros((n_samples, n))
+        new_state['qd'] = qd[-1].copy()
+        mass = model.mass_matrix(q, frames)
+        momentum = np.einsum('kij,kj->ki', mass, qd)
+        bias = model.rnea(q, qd, np.zeros_like(qd), frames=frames)   # C qd + G
+        grav = model.gravity_torques(q, frames)
+        mass_prev = mass[0] if fresh else st['mass']
+        mass_dot = (mass - np.concatenate([mass_prev[None], mass[:-1]])) / dt[:, None, None]
+        ct_qd = np.einsum('kij,kj->ki', mass_dot, qd) - (bias - grav)
+        known = tau + ct_qd - grav
+        p_prev = momentum[0] if fresh else st['p']
+        dp = derivative(momentum, dt, alpha, p_prev, np.zeros(n) if fresh else st['dp'])
+        lk = lowpass(known, alpha, known[0] if fresh else st['known'])
+        residual = dp - lk
+        new_state.update(mass=mass[-1].copy(), p=momentum[-1].copy(), dp=dp[-1].copy(),
+                         known=lk[-1].copy())
+        if self.order == 2:
+            # Second section of the critically damped low-pass, applied to every output alike.
+            def stage(name: str, x: np.ndarray) -> np.ndarray:
+                y = lowpass(x, alpha, x[0] if fresh or name not in st else st[name])
+                new_state[name] = y[-1].copy()
+                return y
+            residual = stage('r2', residual)
+            if use_regressor:
+                correction = stage('c2', correction)
+            if ly is not None:
+                ly = stage('ly2', ly)
+        self.state = new_state
+        return Signals(jacobian=jac, residual=residual, correction=correction, regressor=ly,
+                       qdd=qdd_raw, tau=tau)
 
-def _rows(values: np.ndarray) -> np.ndarray:
+
+def _floats(values: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(values, dtype=float)

@@ -9,7 +9,7 @@ from ssarm_force_estimator.estimation.compensation import ResidualPipeline, Sign
 from ssarm_force_estimator.estimation.config import EstimatorConfig
 from ssarm_force_estimator.estimation.estimate import Estimate
 from ssarm_force_estimator.estimation.filters import lowpass_alpha, lowpass_noise_factor
-from ssarm_force_estimator.estimation.projection import COMPONENT_INDICES
+from ssarm_force_estimator.estimation.projection import COMPONENT_INDICES, dls
 from ssarm_force_estimator.model import RobotModel
 
 
@@ -337,6 +337,13 @@ class Estimator:
         self._sum_r += r.sum(axis=0)
         self._sum_y += y.sum(axis=0)
         self.fit.add(y, -r)
+
+    def _first_estimate(self, g0: np.ndarray, rho0: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray]:
+        """Return the wrench of one sample by weighted DLS and its covariance (filters' start)."""
+        variance = self._measurement_variance()
+        f0, gain, _ = dls(g0[None], rho0[None], 1.0 / variance, self.config.singular_threshold)
+        return f0[0], (gain[0] * variance) @ gain[0].T
 
     def _measurement_variance(self) -> np.ndarray:
         """Variance of the low-passed torque noise at the nominal sample time (1 kHz)."""

@@ -16,7 +16,7 @@ import numpy as np
 from ssarm_force_estimator.estimation.compensation import Signals
 from ssarm_force_estimator.estimation.estimator import Estimator
 from ssarm_force_estimator.estimation.kernels import acceleration_kalman, random_walk_kalman
-from ssarm_force_estimator.estimation.projection import damping, dls, input_matrix
+from ssarm_force_estimator.estimation.projection import damping, input_matrix
 
 NOMINAL_DT = 1e-3
 
@@ -35,26 +35,24 @@ class KalmanEstimator(Estimator):
                 ) -> tuple[np.ndarray, np.ndarray]:
         g_all = input_matrix(sig.jacobian[start:stop], self.indices)
         _, singular = damping(g_all, self.config.singular_threshold)
-        variance = self._measurement_variance()
-        r_inv = 1.0 / variance
-        q_f = self.config.force_rate ** 2 * NOMINAL_DT
-        count = stop - start
-        out = np.empty((count, self.m))
+        out = np.empty((stop - start, self.m))
         k0 = 0
         if not self._started:
-            f0, gain, _ = dls(g_all[:1], rho[:1], r_inv, self.config.singular_threshold)
-            self._force = f0[0]
-            self._p = (gain[0] * variance) @ gain[0].T
+            self._force, self._p = self._first_estimate(g_all[0], rho[0])
             out[0] = self._force
             self._started = True
             k0 = 1
         forces, self._force, self._p = random_walk_kalman(
             np.ascontiguousarray(g_all[k0:]), np.ascontiguousarray(rho[k0:]),
-            np.ascontiguousarray(variance, dtype=float), float(q_f), self._force, self._p)
+            self._measurement_variance(), self._q_f, self._force, self._p)
         out[k0:] = forces
-        p = self._p
-        self._last_cov = p
+        self._last_cov = self._p
         return out, singular
+
+    @property
+    def _q_f(self) -> float:
+        """Variance of the wrench's random walk per (nominal) sample."""
+        return float(self.config.force_rate ** 2 * NOMINAL_DT)
 
     def _steady_run(self, dt: np.ndarray, q: np.ndarray, qd: np.ndarray, tau: np.ndarray
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
@@ -68,8 +66,7 @@ class KalmanEstimator(Estimator):
         wrench, singular, self._force, self._p, last_raw = acceleration_kalman(
             np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(qd, dtype=float),
             np.ascontiguousarray(tau, dtype=float), dt, *arguments, self.r_tare,
-            self._indices_array, self._measurement_variance(),
-            self.config.force_rate ** 2 * NOMINAL_DT, self._force, self._p,
+            self._indices_array, self._measurement_variance(), self._q_f, self._force, self._p,
             self.config.singular_threshold)
         self._last_cov = self._p
         return wrench, singular, last_raw

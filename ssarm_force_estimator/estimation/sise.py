@@ -20,7 +20,7 @@ import numpy as np
 
 from ssarm_force_estimator.estimation.compensation import Signals
 from ssarm_force_estimator.estimation.estimator import Estimator
-from ssarm_force_estimator.estimation.projection import damping, dls, input_matrix
+from ssarm_force_estimator.estimation.projection import damping, input_matrix
 
 
 class GillijnsDeMoorFilter:
@@ -88,12 +88,9 @@ class SiseEstimator(Estimator):
         k0 = 0
         filt = self.filter
         if not self._started:
-            variance = self._variance
-            f0, gain, _ = dls(g_all[:1], rho[:1], 1.0 / variance, self.config.singular_threshold)
-            self._force = f0[0]
+            self._force, self._cov = self._first_estimate(g_all[0], rho[0])
             self._g_prev = g_all[0]
-            filt.start(rho[0], np.diag(variance))
-            self._cov = (gain[0] * variance) @ gain[0].T
+            filt.start(rho[0], np.diag(self._variance))
             out[0] = self._force
             self._started = True
             k0 = 1

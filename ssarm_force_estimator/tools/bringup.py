@@ -11,18 +11,19 @@ its own. `--duration` stops after that much sim time (watched on /clock).
 from __future__ import annotations
 
 import argparse
+import contextlib
 from dataclasses import dataclass, field
 import math
 import os
 from pathlib import Path
 import shutil
 import signal
-import struct
 import subprocess
 import sys
 import time
 from typing import Any
 
+from ssarm_force_estimator.cdr import MessageError, decode_stamp
 from ssarm_force_estimator.node_runtime import make_executor
 from ssarm_force_estimator.resources import config_dir
 
@@ -126,9 +127,6 @@ def make_nodes(specs: list[NodeSpec], context: Any) -> list[Any]:
     return nodes
 
 
-CLOCK_STAMP = struct.Struct('<iI')
-
-
 class Watch:
     """Sim time (/clock) and task phase (/ssarm_impedance/state) seen by a small node."""
 
@@ -151,8 +149,8 @@ class Watch:
         self.node.create_subscription(String, '/ssarm_impedance/state', self._on_state, latched)
 
     def _on_clock(self, raw: bytes) -> None:
-        if len(raw) >= 12:
-            sec, nanosec = CLOCK_STAMP.unpack_from(raw, 4)
+        with contextlib.suppress(MessageError):
+            sec, nanosec = decode_stamp(raw)
             self.sim_time = sec + 1e-9 * nanosec
 
     def _on_state(self, msg: Any) -> None:

@@ -18,7 +18,7 @@ def test_inertia_regressor_sums_to_mass_matrix(nominal, synth):
     rng = np.random.default_rng(1)
     q, qdd = rng.normal(size=(20, 4)), rng.normal(size=(20, 4))
     m = nominal.mass_matrix(q)
-    assert np.allclose(reg(q, q, None, qdd).sum(-1), np.einsum('kij,kj->ki', m, qdd))
+    assert np.allclose(reg(q, q, qdd).sum(-1), np.einsum('kij,kj->ki', m, qdd))
 
 
 def test_fit_recovers_mass_error_and_friction(nominal, synth):
@@ -43,5 +43,5 @@ def test_compiled_correction_equals_regressor_times_theta(nominal, synth):
     rng = np.random.default_rng(2)
     q, qd, qdd = rng.normal(size=(3, 40, 4))
     theta = rng.normal(size=reg.size)
-    assert np.allclose(reg.correction(q, qd, qdd, theta), reg(q, qd, None, qdd) @ theta,
+    assert np.allclose(reg.correction(q, qd, qdd, theta), reg(q, qd, qdd) @ theta,
                        atol=1e-12)

@@ -130,7 +130,7 @@ class ResidualPipeline:
         """
         n = self.model.n
         jac, residual, correction, qdd_raw = kernels.acceleration_residual(
-            _floats(q), _floats(qd), _floats(tau), dt,
+            *(np.ascontiguousarray(v, dtype=float) for v in (q, qd, tau)), dt,
             *self._kernel_arguments(alpha, theta, use_regressor and not keep_regressor))
         new_state: dict[str, np.ndarray] = {}
         ly = None
@@ -213,6 +213,3 @@ class ResidualPipeline:
         return Signals(jacobian=jac, residual=residual, correction=correction, regressor=ly,
                        qdd=qdd_raw, tau=tau)
 
-
-def _floats(values: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(values, dtype=float)

@@ -264,16 +264,12 @@ class Estimator:
         dt[0] = stamps[0] - prev
         dt[1:] = stamps[1:] - stamps[:-1]
         if (self._window is None and not self.calibrating and self.r_tare is not None
-                and not self._pending_instant_tare and self.config.frame == 'base'):
+                and not self._pending_instant_tare):
             fused = self._steady_run(dt, q, qd, tau)
             if fused is not None:   # the method's steady running in one compiled call
                 wrench, singular, last_raw = fused
-                self._last_raw = last_raw
-                self._last_stamp = float(stamps[-1])
-                self._last_singular = bool(singular[-1])
                 self._last_in_window = ''
-                self._last_wrench = wrench[-1].copy()
-                return wrench
+                return self._record(stamps, q, wrench, singular, last_raw)
         keep = self.p > 0 and ((self._window is not None and self._window_fit)
                                or self.calibrating)
         sig = self.pipeline.run(dt, q, qd, tau, self.theta, keep)
@@ -312,11 +308,16 @@ class Estimator:
                     self.pipeline.set_correction_state(*self.pipeline.regressor_states(),
                                                        self.theta)
             k = stop
-        self._last_raw = raw[-1].copy()
-        self._last_stamp = float(stamps[-1])
-        self._last_singular = bool(singular[-1])
         wrench = np.zeros((count, 6))
         wrench[:, list(self.indices)] = forces
+        return self._record(stamps, q, wrench, singular, raw[-1].copy())
+
+    def _record(self, stamps: np.ndarray, q: np.ndarray, wrench: np.ndarray,
+                singular: np.ndarray, last_raw: np.ndarray) -> np.ndarray:
+        """Keep what the next run and `update` need; rotate to the tool frame if asked."""
+        self._last_raw = last_raw
+        self._last_stamp = float(stamps[-1])
+        self._last_singular = bool(singular[-1])
         if self.config.frame == 'tool':
             rot = self.model.fk(q)[:, :3, :3]
             wrench[:, :3] = np.einsum('kji,kj->ki', rot, wrench[:, :3])
@@ -371,7 +372,7 @@ class Estimator:
 
     def _steady_run(self, dt: np.ndarray, q: np.ndarray, qd: np.ndarray, tau: np.ndarray
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """Optionally run pipeline and method fused (no window, tare known, base frame).
+        """Optionally run pipeline and method fused (no window, tare known).
 
         Return (wrenches (N, 6), singular flags (N,), last raw residual) with every state
         advanced exactly as the general path would, or None to take the general path.

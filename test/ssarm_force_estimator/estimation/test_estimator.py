@@ -49,11 +49,12 @@ def test_update_batch_equals_update_loop(nominal, method, calibration, synth):
     assert np.all(np.isfinite(got))
 
 
-@pytest.mark.parametrize('calibration', ['off', 'startup'])
-def test_fused_steady_run_equals_general_path(nominal, calibration, synth, monkeypatch):
+@pytest.mark.parametrize(('calibration', 'frame'),
+                         [('off', 'base'), ('startup', 'base'), ('startup', 'tool')])
+def test_fused_steady_run_equals_general_path(nominal, calibration, frame, synth, monkeypatch):
     d = _data(synth, nominal)
     config = EstimatorConfig(method='kalman', calibration=calibration, calibration_duration=0.25,
-                             tare_duration=0.05)
+                             tare_duration=0.05, frame=frame)
     cuts = list(range(0, len(d.t), 97)) + [len(d.t)]
 
     def run(est):

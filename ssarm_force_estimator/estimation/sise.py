@@ -74,7 +74,6 @@ class SiseEstimator(Estimator):
         super().__init__(model, config)
         variance = self._measurement_variance()
         self.filter = GillijnsDeMoorFilter(self.r_w, variance, config.singular_threshold)
-        self._variance = variance
 
     def _method_restart(self) -> None:
         self._started = False
@@ -90,7 +89,7 @@ class SiseEstimator(Estimator):
         if not self._started:
             self._force, self._cov = self._first_estimate(g_all[0], rho[0])
             self._g_prev = g_all[0]
-            filt.start(rho[0], np.diag(self._variance))
+            filt.start(rho[0], np.diag(self._measurement_variance()))
             out[0] = self._force
             self._started = True
             k0 = 1

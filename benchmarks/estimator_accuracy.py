@@ -96,6 +96,78 @@ ABLATIONS = [
         'jts_resolution': 0.0}),
 ]
 UNFILTERED = {'method': 'sise', 'cutoff': 500.0, 'filter_order': 1}
+ORACLE_RATES = (1e-3, 3e-3, 1e-2, 3e-2, 0.1, 1.0)   # N^2 per sample: random-walk variances tried
+
+
+def sim_noise(overrides: dict) -> tuple[np.ndarray, float]:
+    """Return the simulator's white joint torque variance (n,) and velocity noise std."""
+    from ssarm_sim.simulator import SimConfig
+
+    root = config_dir()
+    cfg = SimConfig.from_yaml(str(root / 'sim.yaml'), str(root / 'case_a.yaml'),
+                              overrides=overrides)
+    torque = (np.array(cfg.disturbance_std) ** 2 + np.array(cfg.jts_noise_std) ** 2
+              + cfg.jts_resolution ** 2 / 12.0)
+    return torque, float(cfg.velocity_noise_std)
+
+
+def oracle_floor(model: RobotModel, est, paper: dict[str, np.ndarray], torque_var: np.ndarray,
+                 velocity_std: float) -> float:
+    """Percentage error of a Kalman filter given what no estimator knows: a lower reference.
+
+    State [qd; F]: qd_k = qd_{k-1} + dt M^-1 (tau_k - h + J^T F_k + w), qd measured with the
+    simulator's velocity noise, w its white joint torque (link disturbance, JTS noise), F a
+    random walk whose covariance is reset (25 N^2) at the TRUE instants of the force steps, and
+    the random-walk rate chosen after the fact (best of ORACLE_RATES on this very run). M and h
+    come from the nominal URDF with the free-motion calibration `est` learned.
+    """
+    q, qd, tau, t = paper['q'], paper['qd'], paper['effort'], paper['t']
+    count, n = q.shape
+    reg, theta = est.pipeline.regressor, est.theta
+    mass = model.mass_matrix(q)
+    start = 0
+    for term in reg.terms:   # the calibrated inertia scales change M
+        size = 4 * n if term == 'gravity' else n
+        if term == 'inertia':
+            for j in range(n):
+                unit = np.zeros((count, n))
+                unit[:, j] = 1.0
+                mass[:, :, j] += reg.inertia_regressor(q, unit) @ theta[start:start + size]
+        start += size
+    zeros = np.zeros_like(qd)
+    bias = model.rnea(q, qd, zeros) + reg.correction(q, qd, zeros, theta)
+    g = np.swapaxes(model.jacobian(q)[:, :3, :], 1, 2)
+    qdd = np.vstack([zeros[:1], np.diff(qd, axis=0) / np.diff(t)[:, None]])
+    raw = np.einsum('kij,kj->ki', mass, qdd) + bias - tau
+    tare = raw[1:100].mean(axis=0)          # the force is zero for the first 0.5 s
+    truth = paper['wrench'][:, :3]
+    jumps = set((np.flatnonzero(np.linalg.norm(np.diff(truth, axis=0), axis=1) > 0.5)
+                 + 1).tolist())
+    r_meas = max(velocity_std, 1e-5) ** 2 * np.eye(n)
+    best = math.inf
+    for rate in ORACLE_RATES:
+        x = np.concatenate([qd[0], np.zeros(3)])
+        cov = np.diag([r_meas[0, 0]] * n + [100.0] * 3)
+        out = np.zeros((count, 3))
+        for k in range(1, count):
+            dt = t[k] - t[k - 1]
+            inv = np.linalg.inv(mass[k])
+            cov[n:, n:] += (rate + (25.0 if k in jumps else 0.0)) * np.eye(3)
+            phi = np.eye(n + 3)
+            phi[:n, n:] = dt * inv @ g[k]
+            x = phi @ x
+            x[:n] += dt * inv @ (tau[k] + tare - bias[k])
+            cov = phi @ cov @ phi.T
+            cov[:n, :n] += dt * dt * (inv * torque_var) @ inv.T
+            gain = cov[:, :n] @ np.linalg.inv(cov[:n, :n] + r_meas)
+            x = x + gain @ (qd[k] - x[:n])
+            cov = cov - gain @ cov[:n, :]
+            cov = 0.5 * (cov + cov.T)
+            out[k] = x[n:]
+        wrench = np.zeros((count, 6))
+        wrench[:, :3] = out
+        best = min(best, score(wrench, paper)[1])
+    return best
 
 
 def ablation(model: RobotModel, base: EstimatorConfig, duration: float, seed: int) -> None:
@@ -103,11 +175,13 @@ def ablation(model: RobotModel, base: EstimatorConfig, duration: float, seed: in
     print('\nCase A ablation (calibrated on a free run with the same noise): default '
           f'kalman ({base.cutoff:g} Hz x {base.filter_order}) vs well-posed sise with a '
           '500 Hz single-section filter (no smoothing to speak of)')
-    print(f'{"simulated":46s} | {"default":>17s} | {"unfiltered sise":>17s}')
+    print('oracle: Kalman filter told the true noise levels and the true instants of the '
+          'force steps, best random-walk rate chosen on the scored run (oracle_floor)')
+    print(f'{"simulated":46s} | {"default":>17s} | {"unfiltered sise":>17s} | oracle')
     for label, overrides in ABLATIONS:
         paper = simulate('a', 'paper', duration, seed, overrides)
         free = simulate('a', 'free', duration, seed + 100, overrides)
-        cells = []
+        cells, calibrated = [], []
         for config in (base, base.replace(**UNFILTERED)):
             est = make_estimator(model, config)
             est.set_calibrating(True)
@@ -116,7 +190,9 @@ def ablation(model: RobotModel, base: EstimatorConfig, duration: float, seed: in
             rmse, percent, _ = score(est.update_batch(paper['t'], paper['q'], paper['qd'],
                                                       paper['effort']), paper)
             cells.append(f'{rmse:6.3f} N {percent:5.2f} %')
-        print(f'{label:46s} | {" | ".join(cells)}')
+            calibrated.append(est)
+        floor = oracle_floor(model, calibrated[0], paper, *sim_noise(overrides))
+        print(f'{label:46s} | {" | ".join(cells)} | {floor:5.2f} %')
 
 
 def main() -> None:

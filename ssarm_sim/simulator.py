@@ -9,8 +9,10 @@ One `Simulator.step()` is one physics and servo period (dt, 1 ms by default):
    with backlash the servo drives a motor inertia and the JTS carries the dead-zone shaft torque;
 4. link-side disturbances tau_d (Gaussian torques, LuGre friction): the link gets
    tau_sensor - tau_d, so tau_sensor = M(q) qdd + C(q, qd) qd + G(q) + tau_d - J^T F (eq. 1);
-5. PyBullet integrates the link (semi-implicit Euler); the sample returned describes time t_k:
-   the encoder readings at t_k and the sensor torque and wrench acting during [t_k, t_k + dt).
+5. PyBullet integrates the link (semi-implicit Euler). The sample returned is what sensors
+   sampled at t_k read, before the servo's new command takes effect (sense, then act): the
+   encoders at t_k, and the joint torque and the wrench that acted during [t_{k-1}, t_k), the
+   step that led to this state. The first sample (k = 0) reads the torque of its own step.
 
 The servo's velocity feedback and the LuGre friction are stiff at 1 ms for the arm's small
 effective inertias (down to ~0.04 kg m^2), so they are solved linearly-implicitly with the
@@ -54,9 +56,9 @@ class SimStep:
     t: float                   # sim time of the sample, s
     q: np.ndarray              # encoder positions, rad (n,)
     qd: np.ndarray             # encoder velocities, rad/s (n,)
-    effort: np.ndarray         # joint torque sensor readings, N m (n,)
-    wrench: np.ndarray         # (6,) [force; torque] the environment exerts on the tool,
-    #                            base_link frame, torque about the tool0 origin
+    effort: np.ndarray         # joint torque sensor readings, N m (n,), of the step ending at t
+    wrench: np.ndarray         # (6,) [force; torque] the environment exerted on the tool during
+    #                            the step ending at t, base_link frame, torque about tool0
     tool_position: np.ndarray  # tool0 origin in base_link, m (3,)
     in_contact: bool           # the tool touches the table
     # Ground truth beyond what a real robot reports (for tests and evaluation):
@@ -221,6 +223,7 @@ class Simulator:
         self.scenario = self._scenario_override or load_scenario(cfg.scenario, self.n)
         self.scenario.check_limits(self.lower, self.upper)
         self._k = 0
+        self._held: tuple[np.ndarray, ...] | None = None   # the last step's torque and wrench
         q0 = np.array(self.scenario.initial_position, dtype=float)
         self._setpoint = q0.copy()
         self._alpha = np.array(cfg.backlash_alpha)
@@ -444,9 +447,13 @@ class Simulator:
             effort = np.round(effort / cfg.jts_resolution) * cfg.jts_resolution
         wrench = np.zeros(6)
         wrench[:3] = force
-        return SimStep(t=t, q=q_meas, qd=qd_meas, effort=effort, wrench=wrench,
+        # Sampled at t_k: the torque and wrench of the step that ended at t_k (this step's are
+        # read at t_{k+1}).
+        held = self._held if self._held is not None else (effort, wrench, sensor, disturbance)
+        self._held = (effort, wrench, sensor, disturbance)
+        return SimStep(t=t, q=q_meas, qd=qd_meas, effort=held[0], wrench=held[1],
                        tool_position=tool_position, in_contact=in_contact, q_true=q, qd_true=v,
-                       effort_true=sensor, disturbance=disturbance, setpoint=setpoint.copy())
+                       effort_true=held[2], disturbance=held[3], setpoint=setpoint.copy())
 
     def run(self, steps: int, command: np.ndarray | None = None) -> list[SimStep]:
         """Step `steps` times with the same command (None: the scenario) and return the samples."""

@@ -102,10 +102,11 @@ def test_publishes_1khz_sim_time_and_scripted_wrench(ros_context, graph):
     assert all(m.header.frame_id == 'base_link' for m in probe.wrenches)
     clock_ns = [c.clock.sec * 1_000_000_000 + c.clock.nanosec for c in probe.clocks]
     assert np.all(np.diff(clock_ns) == 1_000_000)  # /clock every step
-    # The wrench is the scripted profile: zero, then -6 N along z from t = 0.5 s.
+    # The wrench is the scripted profile: zero, then -6 N along z from t = 0.5 s, read by the
+    # F/T sensor one sample later (a sample reads the step that ended at its stamp).
     force = np.array([[m.wrench.force.x, m.wrench.force.y, m.wrench.force.z]
                       for m in probe.wrenches])
-    early = wrench_stamps < 500_000_000
+    early = wrench_stamps <= 500_000_000
     assert np.all(force[early] == 0.0)
     assert np.allclose(force[~early & (wrench_stamps < 3_000_000_000)], [0.0, 0.0, -6.0])
     # And it is the same run as the bare core's.

@@ -44,12 +44,13 @@ def test_effort_is_true_inverse_dynamics_without_disturbance():
     with Simulator(config) as sim:
         steps = sim.run(1500)
         q, qd = arrays(steps, 'q_true'), arrays(steps, 'qd_true')
-        qdd = (qd[1:] - qd[:-1]) / sim.dt  # the acceleration acting during each step
+        # Sample k reads the torque of the step that led to it: the backward difference.
+        qdd = (qd[1:] - qd[:-1]) / sim.dt
         true = sim.true_model.rnea(q[:-1], qd[:-1], qdd)
         nominal = sim.model.rnea(q[:-1], qd[:-1], qdd)
-    exact = arrays(steps, 'effort_true')[:-1]
+    exact = arrays(steps, 'effort_true')[1:]
     assert np.max(np.abs(exact - true)) < 1e-9
-    residual = arrays(steps, 'effort')[:-1] - true
+    residual = arrays(steps, 'effort')[1:] - true
     assert np.all(np.abs(residual.mean(axis=0)) < 0.01)
     assert np.allclose(residual.std(axis=0), 0.05, rtol=0.15)  # jts_noise_std
     assert np.max(np.abs(residual)) < 6 * 0.05 + 0.005
@@ -82,8 +83,9 @@ def test_tool_frame_force_rotates_with_the_tool():
     segments = [{'start': 0.0, 'end': 1.0, 'frame': 'tool', 'kind': 'constant',
                  'value': [0.0, 0.0, -5.0]}]
     with Simulator(SimConfig.from_dict(QUIET), hold_scenario(pose, segments)) as sim:
-        step = sim.run(5)[-1]
-        rotation = sim.true_model.fk(step.q_true)[:3, :3]
+        steps = sim.run(5)
+        step = steps[-1]   # reads the force of the step before, applied at that step's pose
+        rotation = sim.true_model.fk(steps[-2].q_true)[:3, :3]
     assert np.allclose(step.wrench[:3], rotation @ [0.0, 0.0, -5.0], atol=1e-6)
     assert np.allclose(step.wrench[3:], 0.0)
 

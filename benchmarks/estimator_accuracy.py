@@ -14,6 +14,7 @@ after a 0.3 s settling window, and 100 RMSE / max|F|. Also printed: the delay of
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
 import time
 import warnings
@@ -96,92 +97,64 @@ ABLATIONS = [
         'jts_resolution': 0.0}),
 ]
 UNFILTERED = {'method': 'sise', 'cutoff': 500.0, 'filter_order': 1}
-ORACLE_RATES = (1e-3, 3e-3, 1e-2, 3e-2, 0.1, 1.0)   # N^2 per sample: random-walk variances tried
+ORACLE_RATES = (1.0, 2.0, 3.0, 5.0, 10.0, 30.0)   # force_rate values tried, N/sqrt(s)
 
 
-def sim_noise(overrides: dict) -> tuple[np.ndarray, float]:
-    """Return the simulator's white joint torque variance (n,) and velocity noise std."""
+def sim_noise(overrides: dict) -> tuple[float, float]:
+    """Return the simulator's white link disturbance and velocity noise variances."""
     from ssarm_sim.simulator import SimConfig
 
     root = config_dir()
     cfg = SimConfig.from_yaml(str(root / 'sim.yaml'), str(root / 'case_a.yaml'),
                               overrides=overrides)
-    torque = (np.array(cfg.disturbance_std) ** 2 + np.array(cfg.jts_noise_std) ** 2
-              + cfg.jts_resolution ** 2 / 12.0)
-    return torque, float(cfg.velocity_noise_std)
+    disturbance = float(np.mean(np.array(cfg.disturbance_std) ** 2))
+    return disturbance, float(cfg.velocity_noise_std) ** 2
 
 
-def oracle_floor(model: RobotModel, est, paper: dict[str, np.ndarray], torque_var: np.ndarray,
-                 velocity_std: float) -> float:
-    """Percentage error of a Kalman filter given what no estimator knows: a lower reference.
+def oracle_floor(model: RobotModel, base: EstimatorConfig, paper: dict[str, np.ndarray],
+                 free: dict[str, np.ndarray], overrides: dict) -> float:
+    """Percentage error of the default filter given what no estimator knows: a reference.
 
-    State [qd; F]: qd_k = qd_{k-1} + dt M^-1 (tau_k - h + J^T F_k + w), qd measured with the
-    simulator's velocity noise, w its white joint torque (link disturbance, JTS noise), F a
-    random walk whose covariance is reset (25 N^2) at the TRUE instants of the force steps, and
-    the random-walk rate chosen after the fact (best of ORACLE_RATES on this very run). M and h
-    come from the nominal URDF with the free-motion calibration `est` learned.
+    The `kalman` method (its own code path), told the simulator's true noise levels
+    (link disturbance, velocity noise), with its force covariance reset (25 N^2) at the TRUE
+    instants of the force steps, and the random-walk rate chosen after the fact (the best of
+    ORACLE_RATES on this very run).
     """
-    q, qd, tau, t = paper['q'], paper['qd'], paper['effort'], paper['t']
-    count, n = q.shape
-    reg, theta = est.pipeline.regressor, est.theta
-    mass = model.mass_matrix(q)
-    start = 0
-    for term in reg.terms:   # the calibrated inertia scales change M
-        size = 4 * n if term == 'gravity' else n
-        if term == 'inertia':
-            for j in range(n):
-                unit = np.zeros((count, n))
-                unit[:, j] = 1.0
-                mass[:, :, j] += reg.inertia_regressor(q, unit) @ theta[start:start + size]
-        start += size
-    zeros = np.zeros_like(qd)
-    bias = model.rnea(q, qd, zeros) + reg.correction(q, qd, zeros, theta)
-    g = np.swapaxes(model.jacobian(q)[:, :3, :], 1, 2)
-    qdd = np.vstack([zeros[:1], np.diff(qd, axis=0) / np.diff(t)[:, None]])
-    raw = np.einsum('kij,kj->ki', mass, qdd) + bias - tau
-    tare = raw[1:100].mean(axis=0)          # the force is zero for the first 0.5 s
+    disturbance, velocity = sim_noise(overrides)
     truth = paper['wrench'][:, :3]
-    jumps = set((np.flatnonzero(np.linalg.norm(np.diff(truth, axis=0), axis=1) > 0.5)
-                 + 1).tolist())
-    r_meas = max(velocity_std, 1e-5) ** 2 * np.eye(n)
+    jumps = np.flatnonzero(np.linalg.norm(np.diff(truth, axis=0), axis=1) > 0.5) + 1
+    cuts = [0, *jumps.tolist(), len(truth)]
     best = math.inf
     for rate in ORACLE_RATES:
-        x = np.concatenate([qd[0], np.zeros(3)])
-        cov = np.diag([r_meas[0, 0]] * n + [100.0] * 3)
-        out = np.zeros((count, 3))
-        for k in range(1, count):
-            dt = t[k] - t[k - 1]
-            inv = np.linalg.inv(mass[k])
-            cov[n:, n:] += (rate + (25.0 if k in jumps else 0.0)) * np.eye(3)
-            phi = np.eye(n + 3)
-            phi[:n, n:] = dt * inv @ g[k]
-            x = phi @ x
-            x[:n] += dt * inv @ (tau[k] + tare - bias[k])
-            cov = phi @ cov @ phi.T
-            cov[:n, :n] += dt * dt * (inv * torque_var) @ inv.T
-            gain = cov[:, :n] @ np.linalg.inv(cov[:n, :n] + r_meas)
-            x = x + gain @ (qd[k] - x[:n])
-            cov = cov - gain @ cov[:n, :]
-            cov = 0.5 * (cov + cov.T)
-            out[k] = x[n:]
-        wrench = np.zeros((count, 6))
-        wrench[:, :3] = out
-        best = min(best, score(wrench, paper)[1])
+        config = base.replace(method='kalman', force_rate=rate,
+                              disturbance_variance=[max(disturbance, 1e-8)],
+                              velocity_variance=[max(velocity, 1e-12)])
+        est = make_estimator(model, config)
+        est.set_calibrating(True)
+        est.update_batch(free['t'], free['q'], free['qd'], free['effort'])
+        est.set_calibrating(False)
+        parts = []
+        for a, b in itertools.pairwise(cuts):
+            if a > 0:   # a step of the true force here: tell the filter
+                est._p[est.n:, est.n:] += 25.0 * np.eye(est.m)
+            parts.append(est.update_batch(paper['t'][a:b], paper['q'][a:b], paper['qd'][a:b],
+                                          paper['effort'][a:b]))
+        best = min(best, score(np.concatenate(parts), paper)[1])
     return best
 
 
 def ablation(model: RobotModel, base: EstimatorConfig, duration: float, seed: int) -> None:
     """Print case A's error with parts of the noise removed, default vs unfiltered estimator."""
     print('\nCase A ablation (calibrated on a free run with the same noise): default '
-          f'kalman ({base.cutoff:g} Hz x {base.filter_order}) vs well-posed sise with a '
-          '500 Hz single-section filter (no smoothing to speak of)')
-    print('oracle: Kalman filter told the true noise levels and the true instants of the '
-          'force steps, best random-walk rate chosen on the scored run (oracle_floor)')
+          f'{base.method} vs well-posed sise with a 500 Hz single-section filter (no '
+          'smoothing to speak of)')
+    print('oracle: the kalman filter told the true noise levels and the true instants of the '
+          'force steps, best force_rate chosen on the scored run (oracle_floor)')
     print(f'{"simulated":46s} | {"default":>17s} | {"unfiltered sise":>17s} | oracle')
     for label, overrides in ABLATIONS:
         paper = simulate('a', 'paper', duration, seed, overrides)
         free = simulate('a', 'free', duration, seed + 100, overrides)
-        cells, calibrated = [], []
+        cells = []
         for config in (base, base.replace(**UNFILTERED)):
             est = make_estimator(model, config)
             est.set_calibrating(True)
@@ -190,8 +163,7 @@ def ablation(model: RobotModel, base: EstimatorConfig, duration: float, seed: in
             rmse, percent, _ = score(est.update_batch(paper['t'], paper['q'], paper['qd'],
                                                       paper['effort']), paper)
             cells.append(f'{rmse:6.3f} N {percent:5.2f} %')
-            calibrated.append(est)
-        floor = oracle_floor(model, calibrated[0], paper, *sim_noise(overrides))
+        floor = oracle_floor(model, base, paper, free, overrides)
         print(f'{label:46s} | {" | ".join(cells)} | {floor:5.2f} %')
 
 

@@ -66,7 +66,8 @@ def main() -> None:
         est.reset()
         dt = np.diff(t, prepend=t[0])
         sig = est.pipeline.run(dt, q, qd, effort, est.theta, False)
-        rho = sig.residual + sig.correction - (sig.residual[0] + sig.correction[0])
+        est.r_tare = sig.residual[0] + sig.correction[0]
+        rho = sig.residual + sig.correction - est.r_tare
         start = time.perf_counter()
         est._forces(sig, rho, 0, len(t))  # the method step alone
         core = (time.perf_counter() - start) / len(t)

@@ -44,7 +44,8 @@ PAPER_TABLE2 = {'a': (1.72, 0.1541), 'b': (2.48, 0.2538), 'c': (2.63, 0.2913),
                 'd': (3.27, 0.3712)}
 METHOD_NOTES = {
     'sise': 'well-posed SISE: force increment through J^T, m = 3 < n',
-    'kalman': 'Kalman filter of the wrench as a random walk on the compensated residual',
+    'kalman': ('Kalman filter of joint velocity and wrench on the arm dynamics and the '
+               'unfiltered compensated residual'),
     'momentum_observer': 'generalised-momentum observer, the usual baseline',
     'paper': 'Algorithm 1 as printed, made computable with the pseudo-inverse; singular, '
              'see the README',

@@ -16,7 +16,12 @@ ssarm_estimator:
     # paper mode they do not change the estimate at all (see docs/estimator.md, eq. 24).
     r_w: [0.000001]              # (N m)^2 per sample: change of the unmodelled torque
     r_v: [0.0025]                # (N m)^2: joint torque sensor noise (0.05 N m std)
-    force_rate: 0.2              # N/sqrt(s): random-walk prior of the wrench (kalman only)
+    # kalman only: its model of the arm (docs/estimator.md, section 2b).
+    force_rate: 3.0              # N/sqrt(s): random-walk prior of the wrench
+    disturbance_variance: [0.075]  # (N m)^2 per sample: white joint torque the model does not
+    #                                explain (the paper's R_w = 0.15 read as var(tau_d,k -
+    #                                tau_d,k-1)); r_v is added to it
+    velocity_variance: [0.000001]  # (rad/s)^2: noise of the measured joint velocity
     components: force            # force (3 components) | wrench (6; needs n >= 6 joints)
     singular_threshold: 0.05     # m: smallest singular value of J^T before damping
 

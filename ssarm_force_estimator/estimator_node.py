@@ -28,6 +28,10 @@ from ssarm_force_estimator.resources import default_urdf_path
 DESCRIPTIONS = {
     'method': 'kalman | sise | momentum_observer | paper (docs/estimator.md)',
     'force_rate': 'random-walk intensity of the wrench prior, N/sqrt(s) (kalman)',
+    'disturbance_variance': 'white joint torque the model does not explain, (N m)^2 per sample '
+                            '(kalman; 1 or n values)',
+    'velocity_variance': 'noise variance of the measured joint velocity, (rad/s)^2 (kalman; 1 '
+                         'or n values)',
     'compensation': 'nominal model removed before estimation: none | gravity | full',
     'm_bar': 'diagonal of the constant inertia estimate M_bar, kg m^2 (1 or n values; empty: '
              'diag M(0))',

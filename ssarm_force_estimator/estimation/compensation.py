@@ -33,6 +33,13 @@ class Signals:
     regressor: np.ndarray | None  # (N, n, p) L[Y], only while a fit collects samples
     qdd: np.ndarray          # (N, n) filtered acceleration (raw unless keep_acceleration)
     tau: np.ndarray          # (N, n) measured torque
+    dt: np.ndarray           # (N,) step to each sample
+    raw: np.ndarray | None = None   # (N, n) unfiltered residual + Y theta (acceleration form)
+    mass: np.ndarray | None = None  # (N, n, n) the residual's M(q), only with keep_mass
+    q: np.ndarray | None = None     # (N, n) positions (to redo `mass` after a fit)
+    # While a fit collects samples: the unfiltered residual without Y theta, and Y itself.
+    raw_model: np.ndarray | None = None      # (N, n)
+    raw_regressor: np.ndarray | None = None  # (N, n, p)
 
 
 class ResidualPipeline:
@@ -57,6 +64,7 @@ class ResidualPipeline:
         self._chain = model.kernel_chain()
         self.reset()
         self.keep_acceleration = False   # filter qdd too (only the paper's eq. 10 needs it)
+        self.keep_mass = False           # also return the residual's M(q) (kalman needs it)
 
     def reset(self) -> None:
         """Forget the filter states: the next sample primes them (taken at rest, qdd = 0)."""
@@ -129,13 +137,16 @@ class ResidualPipeline:
         correction is L[Y] theta, which equals the compiled L[Y theta] (the filter is linear).
         """
         n = self.model.n
-        jac, residual, correction, qdd_raw = kernels.acceleration_residual(
-            *(np.ascontiguousarray(v, dtype=float) for v in (q, qd, tau)), dt,
+        q = np.ascontiguousarray(q, dtype=float)
+        jac, residual, correction, qdd_raw, raw = kernels.acceleration_residual(
+            q, *(np.ascontiguousarray(v, dtype=float) for v in (qd, tau)), dt,
             *self._kernel_arguments(alpha, theta, use_regressor and not keep_regressor))
         new_state: dict[str, np.ndarray] = {}
-        ly = None
+        ly = raw_model = raw_regressor = None
         if use_regressor and keep_regressor:
             y = self.regressor(q, qd, qdd_raw)
+            raw_model, raw_regressor = raw, y
+            raw = raw + y @ theta
             ly = lowpass(y, alpha, st['ly'] if not fresh and 'ly' in st else y[0])
             new_state['ly'] = ly[-1].copy()
             correction = ly @ theta
@@ -155,7 +166,23 @@ class ResidualPipeline:
                 new_state['qdd2'] = qdd_f[-1].copy()
         self.state = new_state
         return Signals(jacobian=jac, residual=residual, correction=correction, regressor=ly,
-                       qdd=qdd_f, tau=tau)
+                       qdd=qdd_f, tau=tau, dt=dt, raw=raw,
+                       mass=self._mass(q, theta) if self.keep_mass else None, q=q,
+                       raw_model=raw_model, raw_regressor=raw_regressor)
+
+    def _mass(self, q: np.ndarray, theta: np.ndarray) -> np.ndarray:
+        """Return the residual's inertia matrices (N, n, n) for the calibration theta."""
+        return kernels.filter_mass(np.ascontiguousarray(q), self._chain,
+                                   self.model.kernel_bodies(),
+                                   kernels.COMPENSATIONS[self.compensation], self.m_bar,
+                                   self.regressor.correction_terms(theta)[3])
+
+    def refit(self, sig: Signals, start: int, theta: np.ndarray) -> None:
+        """A fit changed theta at sample `start` of the chunk: redo its unfiltered terms."""
+        if sig.raw_regressor is not None:
+            sig.raw[start:] = sig.raw_model[start:] + sig.raw_regressor[start:] @ theta
+        if sig.mass is not None:
+            sig.mass[start:] = self._mass(sig.q[start:], theta)
 
     def _run_momentum(self, dt: np.ndarray, alpha: np.ndarray, q: np.ndarray,
                       qd: np.ndarray, tau: np.ndarray, theta: np.ndarray,
@@ -211,5 +238,5 @@ class ResidualPipeline:
                 ly = stage('ly2', ly)
         self.state = new_state
         return Signals(jacobian=jac, residual=residual, correction=correction, regressor=ly,
-                       qdd=qdd_raw, tau=tau)
+                       qdd=qdd_raw, tau=tau, dt=dt)
 

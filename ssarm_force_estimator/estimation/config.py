@@ -23,8 +23,9 @@ NODE_NAME = 'ssarm_estimator'
 class EstimatorConfig:
     """All settings of the estimator and its node; see config/estimator.yaml for the meaning.
 
-    Vector settings (m_bar, r_w, r_v) are per-joint diagonals; one value applies to every joint
-    and an empty m_bar means "diagonal of the nominal M(q) at q = 0".
+    Vector settings (m_bar, r_w, r_v, disturbance_variance, velocity_variance) are per-joint
+    diagonals; one value applies to every joint and an empty m_bar means "diagonal of the
+    nominal M(q) at q = 0".
     """
 
     method: str = 'kalman'
@@ -34,7 +35,9 @@ class EstimatorConfig:
     r_v: tuple[float, ...] = (2.5e-3,)
     cutoff: float = 40.0
     filter_order: int = 2
-    force_rate: float = 0.2
+    force_rate: float = 3.0
+    disturbance_variance: tuple[float, ...] = (0.075,)
+    velocity_variance: tuple[float, ...] = (1e-6,)
     components: str = 'force'
     singular_threshold: float = 0.05
     tare_duration: float = 0.1
@@ -62,7 +65,7 @@ class EstimatorConfig:
         _one_of('calibration', self.calibration, CALIBRATIONS)
         _one_of('components', self.components, COMPONENTS)
         _one_of('frame', self.frame, FRAMES)
-        for name in ('m_bar', 'r_w', 'r_v'):
+        for name in ('m_bar', 'r_w', 'r_v', 'disturbance_variance', 'velocity_variance'):
             values = getattr(self, name)
             if not all(math.isfinite(v) and v > 0.0 for v in values):
                 raise ValueError(f'{name} must be positive finite numbers (a positive-definite '

@@ -305,6 +305,7 @@ class Estimator:
                 self._finish(fit=fit)
                 if fit and sig.regressor is not None:
                     raw[stop:] = sig.residual[stop:] + sig.regressor[stop:] @ self.theta
+                    self.pipeline.refit(sig, stop, self.theta)
                     self.pipeline.set_correction_state(*self.pipeline.regressor_states(),
                                                        self.theta)
             k = stop

@@ -1,12 +1,14 @@
-"""Beyond the paper: a Kalman filter of the wrench (random walk) on the compensated residual.
+"""Beyond the paper: a Kalman filter of the joint velocity and the wrench on the arm's dynamics.
 
-Measurement: rho_k = G_k F_k + v_k with G_k = J_k^T S, v the (low-passed) joint noise of
-variance R = r_v * (filter factor) per joint; model: F_k = F_{k-1} + w_k, var w = q_F I, with
-q_F = force_rate^2 dt. Unlike the unbiased input estimate of SISE (which must follow an
-arbitrary input and so cannot average), the random-walk prior gives each direction of F its own
-bandwidth: directions J^T barely reaches (small singular values, the 4-DOF arm has one at
-~0.13 m) are smoothed more, well-measured ones follow fast. The same residual pipeline, tare
-and calibration as the other methods.
+State [v; F] (n + m): the joint velocity and the estimated wrench components. Model, with the
+nominal (calibrated) inverse dynamics M(q) qdd + h(q, qd) and G = J^T S:
+  v_k = v_{k-1} + dt M^-1 (tau_k - h + G F_k + w_k),  var w = disturbance_variance + r_v
+  F_k = F_{k-1} + u_k,                                var u = force_rate^2 dt
+  qd_measured_k = v_k + n_k,                          var n = velocity_variance
+The filter runs on the UNFILTERED residual rho_k = M (qd_k - qd_{k-1}) / dt + h - tau, so the
+velocity noise is what it is, a measurement noise, not a differentiated one, and no low-pass
+delay is added. The residual low-pass (`cutoff`) still serves the tare and the free-motion
+calibration, which average or fit it.
 """
 
 from __future__ import annotations
@@ -14,39 +16,65 @@ from __future__ import annotations
 import numpy as np
 
 from ssarm_force_estimator.estimation.compensation import Signals
-from ssarm_force_estimator.estimation.estimator import Estimator
-from ssarm_force_estimator.estimation.kernels import acceleration_kalman, random_walk_kalman
+from ssarm_force_estimator.estimation.config import EstimatorConfig
+from ssarm_force_estimator.estimation.estimator import Estimator, joint_vector
+from ssarm_force_estimator.estimation.kernels import (
+    acceleration_dynamics_kalman,
+    dynamics_kalman,
+)
 from ssarm_force_estimator.estimation.projection import damping, input_matrix
+from ssarm_force_estimator.model import RobotModel
 
 NOMINAL_DT = 1e-3
 
 
 class KalmanEstimator(Estimator):
-    """Random-walk Kalman filter of the wrench components on the joint residual."""
+    """Kalman filter of joint velocity and wrench components on the unfiltered residual."""
 
     form = 'acceleration'   # one RNEA per sample (the momentum form needs M(q) as well)
 
     _indices_array: np.ndarray | None = None
 
+    def __init__(self, model: RobotModel, config: EstimatorConfig) -> None:
+        super().__init__(model, config)
+        self.pipeline.keep_mass = True
+        self.torque_variance = (joint_vector(config.disturbance_variance, self.n,
+                                             'disturbance_variance') + self.r_v)
+        self.velocity_variance = joint_vector(config.velocity_variance, self.n,
+                                              'velocity_variance')
+
     def _method_restart(self) -> None:
         self._started = False
+
+    def _start(self, g0: np.ndarray, rho0: np.ndarray) -> np.ndarray:
+        """Start the filter from one low-passed sample (DLS force, measured velocity): F."""
+        force, cov = self._first_estimate(g0, rho0)
+        n, m = self.n, self.m
+        self._force = force
+        self._delta = np.zeros(n)
+        self._p = np.zeros((n + m, n + m))
+        self._p[:n, :n] = np.diag(self.velocity_variance)
+        self._p[n:, n:] = cov
+        self._started = True
+        return force
 
     def _forces(self, sig: Signals, rho: np.ndarray, start: int, stop: int
                 ) -> tuple[np.ndarray, np.ndarray]:
         g_all = input_matrix(sig.jacobian[start:stop], self.indices)
         _, singular = damping(g_all, self.config.singular_threshold)
+        raw = sig.raw[start:stop] - self.r_tare
         out = np.empty((stop - start, self.m))
         k0 = 0
-        if not self._started:
-            self._force, self._p = self._first_estimate(g_all[0], rho[0])
-            out[0] = self._force
-            self._started = True
+        if not self._started:   # from the low-passed residual: one raw sample is too noisy
+            out[0] = self._start(g_all[0], rho[0])
             k0 = 1
-        forces, self._force, self._p = random_walk_kalman(
-            np.ascontiguousarray(g_all[k0:]), np.ascontiguousarray(rho[k0:]),
-            self._measurement_variance(), self._q_f, self._force, self._p)
+        forces, self._delta, self._force, self._p = dynamics_kalman(
+            np.ascontiguousarray(sig.mass[start + k0:stop]), np.ascontiguousarray(g_all[k0:]),
+            np.ascontiguousarray(raw[k0:]), np.ascontiguousarray(sig.dt[start + k0:stop]),
+            self.torque_variance, self.velocity_variance, self._q_f, self._delta, self._force,
+            self._p)
         out[k0:] = forces
-        self._last_cov = self._p
+        self._last_cov = self._p[self.n:, self.n:]
         return out, singular
 
     @property
@@ -63,10 +91,11 @@ class KalmanEstimator(Estimator):
             return None
         if self._indices_array is None:
             self._indices_array = np.array(self.indices, dtype=np.int64)
-        wrench, singular, self._force, self._p, last_raw = acceleration_kalman(
-            np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(qd, dtype=float),
-            np.ascontiguousarray(tau, dtype=float), dt, *arguments, self.r_tare,
-            self._indices_array, self._measurement_variance(), self._q_f, self._force, self._p,
-            self.config.singular_threshold)
-        self._last_cov = self._p
+        wrench, singular, self._delta, self._force, self._p, last_raw = \
+            acceleration_dynamics_kalman(
+                np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(qd, dtype=float),
+                np.ascontiguousarray(tau, dtype=float), dt, *arguments, self.r_tare,
+                self._indices_array, self.torque_variance, self.velocity_variance, self._q_f,
+                self._delta, self._force, self._p, self.config.singular_threshold)
+        self._last_cov = self._p[self.n:, self.n:]
         return wrench, singular, last_raw

@@ -14,61 +14,12 @@ import numpy as np
 
 from ssarm_force_estimator.model.kernels import (
     chain_frames,
+    mass_matrices,
     newton_euler,
-    spd_inverse,
+    spd_inverse_into,
     symmetric_eigen,
     tip_jacobian,
 )
-
-
-@numba.njit(cache=True)
-def random_walk_kalman(g_all: np.ndarray, rho: np.ndarray, variance: np.ndarray, q_f: float,
-                       force: np.ndarray, p: np.ndarray
-                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Run the wrench Kalman filter over N samples; return (forces (N, m), force, P).
-
-    Model: F_k = F_{k-1} + w (var q_f I), rho_k = G_k F_k + v (var diag(variance)), G (N, n, m).
-    Information form, the same algebra as the covariance form with an m x m inverse only:
-    P = (P^-^-1 + G^T R^-1 G)^-1, K = P G^T R^-1, F += K (rho - G F).
-    """
-    count, n, m = g_all.shape
-    out = np.empty((count, m))
-    force = force.copy()
-    p = p.copy()
-    prior = np.empty((m, m))
-    info = np.empty((m, m))
-    innovation = np.empty(n)
-    for k in range(count):
-        g = g_all[k]
-        for i in range(m):
-            for j in range(m):
-                prior[i, j] = p[i, j]
-            prior[i, i] += q_f
-        info[:, :] = spd_inverse(prior)
-        for i in range(m):
-            for j in range(m):
-                s = 0.0
-                for a in range(n):
-                    s += g[a, i] * g[a, j] / variance[a]
-                info[i, j] += s
-        p = spd_inverse(info)
-        for a in range(n):
-            s = rho[k, a]
-            for j in range(m):
-                s -= g[a, j] * force[j]
-            innovation[a] = s / variance[a]
-        for i in range(m):
-            s = 0.0
-            for a in range(n):
-                gi = 0.0
-                for j in range(m):
-                    gi += p[i, j] * g[a, j]
-                s += gi * innovation[a]
-            out[k, i] = force[i] + s
-        for i in range(m):
-            force[i] = out[k, i]
-    return out, force, p
-
 
 COMPENSATIONS = {'none': 0, 'gravity': 1, 'full': 2}
 
@@ -122,7 +73,8 @@ def acceleration_residual(q: np.ndarray, qd: np.ndarray, tau: np.ndarray, dt: np
     (masses, first moments, origin inertias, minus gravity), correction_terms as
     model_correction takes them. state (6, n): qd, r1, r2, c1, c2, spare, updated in place;
     primed (6,) flags which rows hold a value (a fresh filter starts from its first input).
-    Returns the Jacobians (N, 6, n), residuals (N, n), corrections (N, n) and raw qdd (N, n).
+    Returns the Jacobians (N, 6, n), residuals (N, n), corrections (N, n), raw qdd (N, n) and
+    the unfiltered residual plus correction (N, n).
     """
     offset_rot, offset_pos, axes, prismatic, tip = chain
     masses, moments, inertias, minus_g = bodies
@@ -167,7 +119,7 @@ def acceleration_residual(q: np.ndarray, qd: np.ndarray, tau: np.ndarray, dt: np
                 value = state[r]
             for i in range(n):
                 out[s, i] = value[i]
-    return jac, residual, correction, qdd
+    return jac, residual, correction, qdd, x + y
 
 
 @numba.njit(cache=True)
@@ -183,44 +135,198 @@ def smallest_singular_values(g: np.ndarray) -> np.ndarray:
                 for a in range(n):
                     s += g[k, a, i] * g[k, a, j]
                 gram[i, j] = s
-        out[k] = np.sqrt(max(np.min(symmetric_eigen(gram)[0]), 0.0))
+        smallest = _smallest_eigenvalue_3(gram) if m == 3 else -1.0
+        if smallest < 1e-6 * (gram[0, 0] + gram[1, 1] + gram[2, 2] if m == 3 else 0.0):
+            smallest = np.min(symmetric_eigen(gram)[0])   # general, and exact near zero
+        out[k] = np.sqrt(max(smallest, 0.0))
     return out
 
 
 @numba.njit(cache=True)
-def acceleration_kalman(q: np.ndarray, qd: np.ndarray, tau: np.ndarray, dt: np.ndarray,
-                        alpha: np.ndarray, chain: tuple, bodies: tuple, compensation: int,
-                        m_bar: np.ndarray, correct: bool, correction_terms: tuple, order: int,
-                        state: np.ndarray, primed: np.ndarray, r_tare: np.ndarray,
-                        indices: np.ndarray, variance: np.ndarray, q_f: float,
-                        force: np.ndarray, p: np.ndarray, threshold: float
-                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _smallest_eigenvalue_3(a: np.ndarray) -> float:
+    """Return the smallest eigenvalue of a symmetric 3 x 3 matrix (closed form, Smith 1961)."""
+    off = a[0, 1] ** 2 + a[0, 2] ** 2 + a[1, 2] ** 2
+    if off == 0.0:
+        return min(a[0, 0], a[1, 1], a[2, 2])
+    mean = (a[0, 0] + a[1, 1] + a[2, 2]) / 3.0
+    d0, d1, d2 = a[0, 0] - mean, a[1, 1] - mean, a[2, 2] - mean
+    scale = np.sqrt((d0 * d0 + d1 * d1 + d2 * d2 + 2.0 * off) / 6.0)
+    det = (d0 * (d1 * d2 - a[1, 2] * a[1, 2]) - a[0, 1] * (a[0, 1] * d2 - a[1, 2] * a[0, 2])
+           + a[0, 2] * (a[0, 1] * a[1, 2] - d1 * a[0, 2]))
+    half = min(max(det / (2.0 * scale ** 3), -1.0), 1.0)
+    return mean + 2.0 * scale * np.cos(np.arccos(half) / 3.0 + 2.0 * np.pi / 3.0)
+
+
+@numba.njit(cache=True)
+def filter_mass(q: np.ndarray, chain: tuple, bodies: tuple, compensation: int,
+                m_bar: np.ndarray, inertia_scale: np.ndarray) -> np.ndarray:
+    """Return the inertia matrix the residual uses, per sample (N, n, n).
+
+    full: the nominal M(q) with the calibrated inertia scales (link k's inertial parameters
+    times 1 + s_k: M is linear in them); none / gravity: diag(M_bar) plus the calibrated
+    sum of s_k M_k(q).
+    """
+    offset_rot, offset_pos, axes, prismatic, _ = chain
+    masses, moments, inertias, _ = bodies
+    count, n = q.shape
+    rotations, origins = chain_frames(q, offset_rot, offset_pos, axes, prismatic)
+    scale = inertia_scale + 1.0 if compensation == 2 else inertia_scale.copy()
+    scaled_moments = moments.copy()
+    scaled_inertias = inertias.copy()
+    for k in range(n):
+        scaled_moments[k] *= scale[k]
+        scaled_inertias[k] *= scale[k]
+    out = mass_matrices(rotations, origins, axes, prismatic, masses * scale, scaled_moments,
+                        scaled_inertias)
+    if compensation != 2:
+        for s in range(count):
+            for i in range(n):
+                out[s, i, i] += m_bar[i]
+    return out
+
+
+@numba.njit(cache=True)
+def dynamics_kalman(mass: np.ndarray, g_all: np.ndarray, rho: np.ndarray, dt: np.ndarray,
+                    torque_variance: np.ndarray, velocity_variance: np.ndarray, q_f: float,
+                    delta: np.ndarray, force: np.ndarray, p: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Run the Kalman filter of joint velocity and wrench over N samples.
+
+    State [v; F] (n + m): v_k = v_{k-1} + dt M^-1 (tau - h + G F_k + w), w white joint torque
+    (var diag(torque_variance)); F_k = F_{k-1} + (var q_f I); measured qd_k = v_k + (var
+    diag(velocity_variance)). In terms of the unfiltered residual rho_k = M (qd_k - qd_{k-1})
+    / dt + h - tau (minus the tare), the innovation is qd_k - v_k^- = -delta_{k-1}
+    + dt M^-1 (rho_k - G F), with delta = v_hat - qd the filtered minus the measured velocity,
+    so neither v nor h is needed. Returns (forces (N, m), delta, force, P).
+    """
+    count, n, m = g_all.shape
+    size = n + m
+    out = np.empty((count, m))
+    delta = delta.copy()
+    force = force.copy()
+    p = p.copy()
+    b = np.empty((n, m))
+    a = np.empty((size, size))
+    e = np.empty(n)
+    gain = np.empty((size, n))
+    pk = np.empty((size, size))
+    inv = np.empty((n, n))
+    s_matrix = np.empty((n, n))
+    s_inv = np.empty((n, n))
+    work_a = np.empty((n, n))
+    work_b = np.empty((n, n))
+    for k in range(count):
+        h = dt[k]
+        spd_inverse_into(mass[k], inv, work_a, work_b)
+        g = g_all[k]
+        for i in range(n):
+            for j in range(m):
+                acc = 0.0
+                for c in range(n):
+                    acc += inv[i, c] * g[c, j]
+                b[i, j] = h * acc
+        for j in range(m):
+            p[n + j, n + j] += q_f
+        # P = Phi P Phi^T with Phi = [[I, B], [0, I]], then + the torque noise.
+        for r in range(size):
+            for c in range(size):
+                acc = p[r, c]
+                if r < n:
+                    for j in range(m):
+                        acc += b[r, j] * p[n + j, c]
+                a[r, c] = acc
+        for r in range(size):
+            for c in range(size):
+                acc = a[r, c]
+                if c < n:
+                    for j in range(m):
+                        acc += a[r, n + j] * b[c, j]
+                p[r, c] = acc
+        for r in range(n):
+            for c in range(n):
+                acc = 0.0
+                for i in range(n):
+                    acc += inv[r, i] * torque_variance[i] * inv[c, i]
+                p[r, c] += h * h * acc
+        # Innovation, gain, update.
+        for i in range(n):
+            acc = 0.0
+            for c in range(n):
+                r_c = rho[k, c]
+                for j in range(m):
+                    r_c -= g[c, j] * force[j]
+                acc += inv[i, c] * r_c
+            e[i] = h * acc - delta[i]
+        for r in range(n):
+            for c in range(n):
+                s_matrix[r, c] = 0.5 * (p[r, c] + p[c, r])
+            s_matrix[r, r] += velocity_variance[r]
+        spd_inverse_into(s_matrix, s_inv, work_a, work_b)
+        for r in range(size):
+            for c in range(n):
+                acc = 0.0
+                for i in range(n):
+                    acc += p[r, i] * s_inv[i, c]
+                gain[r, c] = acc
+        for j in range(m):
+            acc = 0.0
+            for c in range(n):
+                acc += gain[n + j, c] * e[c]
+            force[j] += acc
+            out[k, j] = force[j]
+        for i in range(n):
+            acc = -e[i]
+            for c in range(n):
+                acc += gain[i, c] * e[c]
+            delta[i] = acc
+        for r in range(size):
+            for c in range(size):
+                acc = p[r, c]
+                for i in range(n):
+                    acc -= gain[r, i] * p[i, c]
+                pk[r, c] = acc
+        for r in range(size):
+            for c in range(size):
+                p[r, c] = 0.5 * (pk[r, c] + pk[c, r])
+    return out, delta, force, p
+
+
+@numba.njit(cache=True)
+def acceleration_dynamics_kalman(q: np.ndarray, qd: np.ndarray, tau: np.ndarray,
+                                 dt: np.ndarray, alpha: np.ndarray, chain: tuple, bodies: tuple,
+                                 compensation: int, m_bar: np.ndarray, correct: bool,
+                                 correction_terms: tuple, order: int, state: np.ndarray,
+                                 primed: np.ndarray, r_tare: np.ndarray, indices: np.ndarray,
+                                 torque_variance: np.ndarray, velocity_variance: np.ndarray,
+                                 q_f: float, delta: np.ndarray, force: np.ndarray,
+                                 p: np.ndarray, threshold: float) -> tuple:
     """Run the kalman method's steady state over N samples in one compiled call.
 
-    Fused: acceleration_residual, the tare, G = J^T S, the singularity flags and
-    random_walk_kalman.
-    Returns the wrenches (N, 6), singular flags (N,), the filter's force and P, and the last
-    raw residual. Start-up, tare and calibration windows run the general (unfused) path.
+    Fused: acceleration_residual, the tare, G = J^T S, the singularity flags, filter_mass and
+    dynamics_kalman on the unfiltered residual. Returns the wrenches (N, 6), singular flags
+    (N,), the filter's delta, force and P, and the last low-passed residual (what a tare
+    takes). Start-up, tare and calibration windows run the general (unfused) path.
     """
-    jac, residual, correction, _ = acceleration_residual(
+    jac, residual, correction, _, raw = acceleration_residual(
         q, qd, tau, dt, alpha, chain, bodies, compensation, m_bar, correct, correction_terms,
         order, state, primed)
     count, n = q.shape
     m = indices.shape[0]
-    rho = residual + correction
-    last_raw = rho[count - 1].copy()
+    last_raw = residual[count - 1] + correction[count - 1]
     for s in range(count):
         for i in range(n):
-            rho[s, i] -= r_tare[i]
+            raw[s, i] -= r_tare[i]
     g = np.empty((count, n, m))
     for s in range(count):
         for i in range(n):
             for j in range(m):
                 g[s, i, j] = jac[s, indices[j], i]
     singular = smallest_singular_values(g) < threshold
-    forces, force, p = random_walk_kalman(g, rho, variance, q_f, force, p)
+    mass = filter_mass(q, chain, bodies, compensation, m_bar, correction_terms[3])
+    forces, delta, force, p = dynamics_kalman(mass, g, raw, dt, torque_variance,
+                                              velocity_variance, q_f, delta, force, p)
     wrench = np.zeros((count, 6))
     for s in range(count):
         for j in range(m):
             wrench[s, indices[j]] = forces[s, j]
-    return wrench, singular, force, p, last_raw
+    return wrench, singular, delta, force, p, last_raw

@@ -223,10 +223,109 @@ def newton_euler(rotations: np.ndarray, origins: np.ndarray, qd: np.ndarray, qdd
 
 
 @numba.njit(cache=True)
+def mass_matrices(rotations: np.ndarray, origins: np.ndarray, axes: np.ndarray,
+                  prismatic: np.ndarray, masses: np.ndarray, moments: np.ndarray,
+                  inertias: np.ndarray) -> np.ndarray:
+    """Return M(q) (N, n, n) by composite rigid bodies, the bodies as newton_euler takes them.
+
+    Bodies k..n-1 are summed into one composite about the base origin (mass, first moment,
+    inertia: additive there). Column j is the composite's momentum for a unit rate of joint j
+    (revolute: w = z_j, v_0 = o_j x z_j; prismatic: w = 0, v_0 = z_j), projected on each joint
+    i <= j: z_i . (L_0 - o_i x p) (revolute) or z_i . p (prismatic).
+    """
+    count, n = rotations.shape[0], rotations.shape[1]
+    out = np.empty((count, n, n))
+    z = np.empty((n, 3))
+    c_mass = np.empty(n)
+    c_first = np.empty((n, 3))
+    c_inertia = np.empty((n, 3, 3))
+    h = np.empty(3)
+    v0 = np.empty(3)
+    w = np.empty(3)
+    lin = np.empty(3)
+    ang = np.empty(3)
+    t1 = np.empty(3)
+    t2 = np.empty(3)
+    first = np.empty(3)
+    inertia = np.empty((3, 3))
+    for s in range(count):
+        mass_sum = 0.0
+        first[:] = 0.0
+        inertia[:, :] = 0.0
+        for k in range(n - 1, -1, -1):
+            rot = rotations[s, k]
+            o = origins[s, k]
+            _rotate(rot, axes[k], t1)
+            for a in range(3):
+                z[k, a] = t1[a]
+            _rotate(rot, moments[k], h)
+            m = masses[k]
+            # Inertia about o_k in the base frame, R I R^T, then moved to the base origin.
+            bh = o[0] * h[0] + o[1] * h[1] + o[2] * h[2]
+            bb = o[0] * o[0] + o[1] * o[1] + o[2] * o[2]
+            for a in range(3):
+                for b in range(3):
+                    acc = 0.0
+                    for c in range(3):
+                        for d in range(3):
+                            acc += rot[a, c] * inertias[k, c, d] * rot[b, d]
+                    acc += -m * o[a] * o[b] - o[a] * h[b] - h[a] * o[b]
+                    if a == b:
+                        acc += m * bb + 2.0 * bh
+                    inertia[a, b] += acc
+                first[a] += m * o[a] + h[a]
+            mass_sum += m
+            c_mass[k] = mass_sum
+            for a in range(3):
+                c_first[k, a] = first[a]
+                for b in range(3):
+                    c_inertia[k, a, b] = inertia[a, b]
+        for j in range(n):
+            if prismatic[j]:
+                for a in range(3):
+                    w[a] = 0.0
+                    v0[a] = z[j, a]
+            else:
+                for a in range(3):
+                    w[a] = z[j, a]
+                _cross(origins[s, j], z[j], v0)
+            _cross(w, c_first[j], t1)
+            _cross(c_first[j], v0, t2)
+            for a in range(3):
+                lin[a] = c_mass[j] * v0[a] + t1[a]
+                ang[a] = t2[a] + c_inertia[j, a, 0] * w[0] + c_inertia[j, a, 1] * w[1] \
+                    + c_inertia[j, a, 2] * w[2]
+            for i in range(j + 1):
+                if prismatic[i]:
+                    value = z[i, 0] * lin[0] + z[i, 1] * lin[1] + z[i, 2] * lin[2]
+                else:
+                    _cross(origins[s, i], lin, t1)
+                    value = 0.0
+                    for a in range(3):
+                        value += z[i, a] * (ang[a] - t1[a])
+                out[s, i, j] = value
+                out[s, j, i] = value
+    return out
+
+
+@numba.njit(cache=True)
 def spd_inverse(a: np.ndarray) -> np.ndarray:
     """Return the inverse of a symmetric positive definite matrix (m, m) by Cholesky."""
     m = a.shape[0]
-    low = np.zeros((m, m))
+    out = np.empty((m, m))
+    spd_inverse_into(a, out, np.empty((m, m)), np.empty((m, m)))
+    return out
+
+
+@numba.njit(cache=True)
+def spd_inverse_into(a: np.ndarray, out: np.ndarray, low: np.ndarray, inv_low: np.ndarray
+                     ) -> None:
+    """Write the inverse of the SPD matrix a (m, m) into out; low, inv_low: (m, m) work arrays.
+
+    (The allocation-free form for per-sample loops.)
+    """
+    m = a.shape[0]
+    low[:, :] = 0.0
     for i in range(m):
         for j in range(i + 1):
             s = a[i, j]
@@ -237,7 +336,7 @@ def spd_inverse(a: np.ndarray) -> np.ndarray:
             else:
                 low[i, j] = s / low[j, j]
     # inv(L) by forward substitution, then inv(A) = inv(L)^T inv(L).
-    inv_low = np.zeros((m, m))
+    inv_low[:, :] = 0.0
     for j in range(m):
         inv_low[j, j] = 1.0 / low[j, j]
         for i in range(j + 1, m):
@@ -245,7 +344,6 @@ def spd_inverse(a: np.ndarray) -> np.ndarray:
             for k in range(j, i):
                 s -= low[i, k] * inv_low[k, j]
             inv_low[i, j] = s / low[i, i]
-    out = np.zeros((m, m))
     for i in range(m):
         for j in range(i + 1):
             s = 0.0
@@ -253,7 +351,6 @@ def spd_inverse(a: np.ndarray) -> np.ndarray:
                 s += inv_low[k, i] * inv_low[k, j]
             out[i, j] = s
             out[j, i] = s
-    return out
 
 
 @numba.njit(cache=True)

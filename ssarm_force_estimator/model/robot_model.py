@@ -211,16 +211,13 @@ class RobotModel:
         return lin, ang, rotations
 
     def mass_matrix(self, q: np.ndarray, frames: Frames | None = None) -> np.ndarray:
-        """Return the joint-space inertia matrix M(q) (..., n, n): column j = RNEA(q, 0, e_j)."""
+        """Return the joint-space inertia matrix M(q) (..., n, n) (composite rigid bodies)."""
         rotations, origins = frames if frames is not None else self.joint_frames(q)
         n = self.n
-        batch = origins.shape[:-2]
-        rot = np.repeat(rotations.reshape(-1, n, 3, 3), n, axis=0)
-        org = np.repeat(origins.reshape(-1, n, 3), n, axis=0)
-        unit = np.tile(np.eye(n), (rot.shape[0] // n, 1))
-        columns = self.rnea(None, np.zeros_like(unit), unit, gravity=False, frames=(rot, org))
-        m = np.swapaxes(columns.reshape(*batch, n, n), -1, -2)
-        return 0.5 * (m + np.swapaxes(m, -1, -2))
+        masses, moments, inertias, _ = self.kernel_bodies()
+        m = kernels.mass_matrices(_rows(rotations, (n, 3, 3)), _rows(origins, (n, 3)),
+                                  self.axes, self.prismatic, masses, moments, inertias)
+        return m.reshape(*origins.shape[:-2], n, n)
 
     def gravity_torques(self, q: np.ndarray, frames: Frames | None = None) -> np.ndarray:
         """Return G(q) (..., n): the joint torques that hold the chain still against gravity."""

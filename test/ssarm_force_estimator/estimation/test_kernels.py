@@ -1,31 +1,82 @@
-"""Compiled recursions: the wrench Kalman filter equals its textbook covariance form."""
+"""Compiled recursions: the kalman method's filter and inertia matrix, against textbook forms."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from ssarm_force_estimator.estimation.kernels import random_walk_kalman
+from ssarm_force_estimator.estimation.calibration import Regressor
+from ssarm_force_estimator.estimation.kernels import (
+    COMPENSATIONS,
+    dynamics_kalman,
+    filter_mass,
+)
 
 
-def test_random_walk_kalman_equals_covariance_form():
+def test_dynamics_kalman_equals_the_textbook_velocity_and_wrench_filter():
+    """The residual-form kernel = a covariance-form Kalman filter of [v; F] on measured qd."""
     rng = np.random.default_rng(1)
-    count, n, m = 200, 4, 3
+    count, n, m = 300, 4, 3
+    dt = np.full(count, 1e-3)
+    dt[100] = 2e-3
+    a = rng.normal(size=(count, n, n))
+    mass = np.einsum('kij,klj->kil', a, a) * 0.1 + 0.05 * np.eye(n)
     g = rng.normal(size=(count, n, m))
-    truth = np.cumsum(rng.normal(scale=0.1, size=(count, m)), axis=0)
-    variance = np.array([0.01, 0.02, 0.03, 0.04])
-    rho = np.einsum('knm,km->kn', g, truth) + rng.normal(size=(count, n)) * np.sqrt(variance)
+    torque_var = np.array([0.05, 0.06, 0.07, 0.08])
+    velocity_var = np.array([1e-6, 2e-6, 1e-6, 3e-6])
     q_f = 0.01
-    force, p = np.zeros(m), np.eye(m)
-    out, force_k, p_k = random_walk_kalman(g, rho, variance, q_f, force, p)
-    r = np.diag(variance)
-    for k in range(count):
-        prior = p + q_f * np.eye(m)
-        s = g[k] @ prior @ g[k].T + r
-        gain = prior @ g[k].T @ np.linalg.inv(s)
-        force = force + gain @ (rho[k] - g[k] @ force)
-        p = (np.eye(m) - gain @ g[k]) @ prior
-        assert np.allclose(out[k], force, atol=1e-9)
-    assert np.allclose(force_k, force) and np.allclose(p_k, p, atol=1e-12)
+    # A true motion and wrench, and the measurements the residual is built from.
+    force_true = np.cumsum(rng.normal(scale=0.1, size=(count, m)), axis=0)
+    push = rng.normal(size=(count, n))          # tau - h, known to the filter
+    v = np.zeros((count, n))
+    for k in range(1, count):
+        v[k] = v[k - 1] + dt[k] * np.linalg.solve(
+            mass[k], push[k] + g[k] @ force_true[k] + rng.normal(size=n) * np.sqrt(torque_var))
+    qd = v + rng.normal(size=(count, n)) * np.sqrt(velocity_var)
+    rho = np.zeros((count, n))
+    rho[1:] = (np.einsum('kij,kj->ki', mass[1:], qd[1:] - qd[:-1]) / dt[1:, None]
+               - push[1:])
+    force0, p0 = np.zeros(m), np.zeros((n + m, n + m))
+    p0[:n, :n] = np.diag(velocity_var)
+    p0[n:, n:] = np.eye(m)
+    out, delta, force, p = dynamics_kalman(mass[1:], g[1:], rho[1:], dt[1:], torque_var,
+                                           velocity_var, q_f, np.zeros(n), force0, p0)
+    # Textbook: x = [v; F], predict with the known input, update with H = [I 0].
+    x = np.concatenate([qd[0], force0])
+    cov = p0.copy()
+    for k in range(1, count):
+        inv = np.linalg.inv(mass[k])
+        phi = np.eye(n + m)
+        phi[:n, n:] = dt[k] * inv @ g[k]
+        cov[n:, n:] += q_f * np.eye(m)
+        x = phi @ x
+        x[:n] += dt[k] * inv @ push[k]
+        cov = phi @ cov @ phi.T
+        cov[:n, :n] += dt[k] ** 2 * inv @ np.diag(torque_var) @ inv.T
+        gain = cov[:, :n] @ np.linalg.inv(cov[:n, :n] + np.diag(velocity_var))
+        x = x + gain @ (qd[k] - x[:n])
+        cov = cov - gain @ cov[:n, :]
+        assert np.allclose(out[k - 1], x[n:], atol=1e-8)
+    assert np.allclose(force, x[n:], atol=1e-8) and np.allclose(delta, x[:n] - qd[-1], atol=1e-9)
+    assert np.allclose(p, cov, atol=1e-10)
+    # And it estimates: the error is well below the wrench's own spread.
+    assert np.sqrt(np.mean((out[50:] - force_true[51:]) ** 2)) < 0.3 * force_true.std()
+
+
+def test_filter_mass_is_the_calibrated_inertia_matrix(nominal):
+    """full: M(q) + sum_k s_k M_k(q); none/gravity: diag(M_bar) + the same correction."""
+    rng = np.random.default_rng(2)
+    n = nominal.n
+    q = rng.uniform(-1.0, 1.0, size=(5, n))
+    scale = np.array([0.1, -0.05, 0.2, 0.0])
+    regressor = Regressor(nominal, ('inertia',), 0.01)
+    correction = np.stack([regressor.inertia_regressor(q, np.tile(np.eye(n)[j], (5, 1))) @ scale
+                           for j in range(n)], axis=-1)
+    chain, bodies = nominal.kernel_chain(), nominal.kernel_bodies()
+    m_bar = np.array([1.0, 2.0, 3.0, 4.0])
+    full = filter_mass(q, chain, bodies, COMPENSATIONS['full'], m_bar, scale)
+    assert np.allclose(full, nominal.mass_matrix(q) + correction, atol=1e-12)
+    pure = filter_mass(q, chain, bodies, COMPENSATIONS['none'], m_bar, scale)
+    assert np.allclose(pure, np.diag(m_bar) + correction, atol=1e-12)
 
 
 def test_smallest_singular_values_match_numpy():

@@ -157,7 +157,7 @@ def relay(executor: str) -> None:
         pub.publish(out)
 
     encoder = WrenchEncoder('base_link')
-    zeros = np.zeros(6)
+    zeros = [0.0] * 6    # Python floats, as the estimator packs its estimate
 
     def on_raw(raw: bytes) -> None:     # the estimator's I/O path, without the estimation
         pub.publish(encoder.encode(*decode_stamp(raw), zeros))

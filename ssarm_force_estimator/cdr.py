@@ -11,12 +11,14 @@ anything else raises MessageError. Pure Python and numpy: no ROS import.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 import struct
 
 import numpy as np
 
 _U32 = struct.Struct('<I')
+_F8 = np.dtype('<f8')   # a dtype object: np.frombuffer parses a dtype string on every call
 
 
 class MessageError(ValueError):
@@ -288,10 +290,13 @@ class WrenchEncoder:
         template, self._start = wrench_template(frame_id)
         self._buffer = bytearray(template)
 
-    def encode(self, sec: int, nanosec: int, wrench: np.ndarray) -> bytes:
-        """Return the message bytes for stamp (sec, nanosec) and wrench [force; torque]."""
+    def encode(self, sec: int, nanosec: int, wrench: Sequence[float] | np.ndarray) -> bytes:
+        """Return the message bytes for stamp (sec, nanosec) and wrench [force; torque].
+
+        A list of floats (`ndarray.tolist()`) packs faster than the array itself.
+        """
         self._HEAD.pack_into(self._buffer, 4, sec, nanosec)
-        self._BODY.pack_into(self._buffer, self._start, *(float(v) for v in wrench))
+        self._BODY.pack_into(self._buffer, self._start, *wrench)
         return bytes(self._buffer)
 
 
@@ -361,7 +366,7 @@ class WrenchDecoder:
         if len(raw) < start + 48:
             raise MessageError('truncated WrenchStamped message')
         sec, nanosec = self._STAMP.unpack_from(raw, 4)
-        return sec, nanosec, frame, np.frombuffer(raw, dtype='<f8', count=6, offset=start)
+        return sec, nanosec, frame, np.frombuffer(raw, _F8, 6, start)
 
 
 def decode_stamp(raw: bytes) -> tuple[int, int]:
@@ -393,33 +398,34 @@ class JointStateDecoder:
     def __init__(self) -> None:
         self._layout: JointStateLayout | None = None
         self._prefix = b''
-        self._counts = b''
+        self._counts = (b'', b'')
 
     def decode(self, raw: bytes) -> tuple[int, int, tuple[str, ...], np.ndarray, np.ndarray,
                                           np.ndarray]:
         """Decode one message (bytes as a raw subscription or a bag gives them)."""
         layout = self._layout
-        if layout is None or len(raw) != layout.size or raw[12:layout.fixed_end] != self._prefix \
-                or self._counts != _count_bytes(raw, layout):
-            if len(raw) < 12 or raw[1] != 1:
-                raise MessageError('not a little-endian CDR message')
-            layout = joint_state_layout(raw)
-            names = len(layout.names)
-            for field in ('position', 'velocity', 'effort'):
-                size = getattr(layout, field)[1]
-                if size not in (0, names):
-                    raise MessageError(f'JointState {field} has {size} values for {names} '
-                                       f'joint names')
-            self._layout = layout
-            self._prefix = raw[12:layout.fixed_end]
-            self._counts = _count_bytes(raw, layout)
+        if layout is None or len(raw) != layout.size or not raw.startswith(self._prefix, 12) \
+                or not raw.startswith(self._counts[0], layout.counts[0]) \
+                or not raw.startswith(self._counts[1], layout.counts[1]):
+            layout = self._parse(raw)
         sec, nanosec = self._STAMP.unpack_from(raw, 4)
-        fields = [np.frombuffer(raw, dtype='<f8', count=count, offset=start)
-                  for start, count in (layout.position, layout.velocity, layout.effort)]
-        return sec, nanosec, layout.names, fields[0], fields[1], fields[2]
+        (p, n_p), (v, n_v), (e, n_e) = layout.position, layout.velocity, layout.effort
+        return (sec, nanosec, layout.names, np.frombuffer(raw, _F8, n_p, p),
+                np.frombuffer(raw, _F8, n_v, v), np.frombuffer(raw, _F8, n_e, e))
 
-
-def _count_bytes(raw: bytes, layout: JointStateLayout) -> bytes:
-    """Return the velocity and effort sequence lengths' bytes (part of a layout's identity)."""
-    v, e = layout.counts
-    return raw[v:v + 4] + raw[e:e + 4]
+    def _parse(self, raw: bytes) -> JointStateLayout:
+        """Parse and keep the layout of a message unlike the previous one."""
+        if len(raw) < 12 or raw[1] != 1:
+            raise MessageError('not a little-endian CDR message')
+        layout = joint_state_layout(raw)
+        names = len(layout.names)
+        for field in ('position', 'velocity', 'effort'):
+            size = getattr(layout, field)[1]
+            if size not in (0, names):
+                raise MessageError(f'JointState {field} has {size} values for {names} '
+                                   f'joint names')
+        self._layout = layout
+        self._prefix = raw[12:layout.fixed_end]
+        v, e = layout.counts   # the velocity and effort sequence lengths: part of the layout
+        self._counts = (raw[v:v + 4], raw[e:e + 4])
+        return layout

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import bisect
+import itertools
 import math
 import sys
 import time
@@ -68,27 +70,34 @@ QUEUE_DEPTH = 1000       # samples of /joint_states queued while a callback runs
 
 
 class LatencyHistogram:
-    """Percentiles of durations from a log-spaced histogram (1 us .. 10 s, 40 bins a decade)."""
+    """Percentiles of durations from a log-spaced histogram (1 us .. 10 s, 40 bins a decade).
+
+    Counts in a Python list: `add` runs once a sample, and list arithmetic on Python ints is
+    several times cheaper than a numpy scalar update.
+    """
 
     BINS_PER_DECADE = 40
+    BINS = 7 * BINS_PER_DECADE + 1
 
     def __init__(self) -> None:
-        self.counts = np.zeros(7 * self.BINS_PER_DECADE + 1, dtype=np.int64)
+        self.counts = [0] * self.BINS
         self.count = 0
         self.maximum = 0.0
 
     def add(self, seconds: float) -> None:
         """Count one duration."""
-        index = int(math.log10(max(seconds, 1e-6) * 1e6) * self.BINS_PER_DECADE)
-        self.counts[min(index, self.counts.size - 1)] += 1
+        index = int(math.log10(seconds * 1e6) * self.BINS_PER_DECADE) if seconds > 1e-6 else 0
+        self.counts[index if index < self.BINS else self.BINS - 1] += 1
         self.count += 1
-        self.maximum = max(self.maximum, seconds)
+        if seconds > self.maximum:
+            self.maximum = seconds
 
     def percentile(self, percent: float) -> float:
         """Return the upper edge of the bin holding the given percentile, in seconds."""
         if not self.count:
             return math.nan
-        index = int(np.searchsorted(np.cumsum(self.counts), percent / 100.0 * self.count))
+        index = bisect.bisect_left(list(itertools.accumulate(self.counts)),
+                                   percent / 100.0 * self.count)
         return min(10.0 ** ((index + 1) / self.BINS_PER_DECADE) * 1e-6, self.maximum)
 
 
@@ -128,7 +137,7 @@ class EstimatorNode(Node):
         warm_up(self.model, self.config)   # compiled kernels ready before the first sample
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._warned: dict[str, float] = {}
-        self._index_cache: dict[tuple[str, ...], np.ndarray | str] = {}
+        self._index_cache: dict[tuple[str, ...], np.ndarray | str | None] = {}
         self.received = 0
         self.published = 0
         self.skipped = 0
@@ -209,21 +218,28 @@ class EstimatorNode(Node):
             self._warned[kind] = now
             self.get_logger().warning(message)
 
-    def _indices(self, names: tuple[str, ...]) -> np.ndarray | str:
-        cached = self._index_cache.get(names)
-        if cached is None:
+    def _indices(self, names: tuple[str, ...]) -> np.ndarray | str | None:
+        """Map a message's `names` to the chain's joints (cached per names).
+
+        None: the message is in chain order already; else the chain's indices in it, or the
+        reason why it does not fit.
+        """
+        cache = self._index_cache
+        if names not in cache:
             where = {name: i for i, name in enumerate(names)}
             missing = [j for j in self.model.joint_names if j not in where]
             if missing:
-                cached = f'JointState lacks joints {missing} (has {list(names)})'
+                entry: np.ndarray | str | None = (f'JointState lacks joints {missing} '
+                                                  f'(has {list(names)})')
             elif len(where) != len(names):
-                cached = f'JointState names repeat: {list(names)}'
+                entry = f'JointState names repeat: {list(names)}'
             else:
-                cached = np.array([where[j] for j in self.model.joint_names])
-            if len(self._index_cache) > 64:
-                self._index_cache.clear()
-            self._index_cache[names] = cached
-        return cached
+                entry = (None if names == self.model.joint_names
+                         else np.array([where[j] for j in self.model.joint_names]))
+            if len(cache) > 64:
+                cache.clear()
+            cache[names] = entry
+        return cache[names]
 
     def _on_joint_state(self, raw: bytes) -> None:
         """Turn one JointState (raw CDR bytes, no message object) into one wrench estimate."""
@@ -236,25 +252,29 @@ class EstimatorNode(Node):
         index = self._indices(names)
         if isinstance(index, str):
             return self._skip('names', index)
-        for field, values in (('position', position), ('velocity', velocity),
-                              ('effort', effort)):
-            if values.size == 0:
-                return self._skip(field, f'JointState {field} missing: sample skipped')
+        if not (position.size and velocity.size and effort.size):
+            field = next(name for name, values in (('position', position),
+                                                   ('velocity', velocity), ('effort', effort))
+                         if not values.size)
+            return self._skip(field, f'JointState {field} missing: sample skipped')
         stamp = sec + nanosec * 1e-9
-        previous = self.estimator.stamp
+        if index is not None:
+            position, velocity, effort = position[index], velocity[index], effort[index]
+        estimator = self.estimator
+        previous = estimator.stamp
         try:
-            estimate = self.estimator.update(stamp, position[index], velocity[index],
-                                             effort[index])
+            estimate = estimator.update(stamp, position, velocity, effort)
         except ValueError as exc:
             return self._skip('value', f'sample skipped: {exc}')
-        if 'reset' in estimate.flags:
+        flags = estimate.flags
+        if 'reset' in flags:
             self.get_logger().warning(
                 f'stamp went back from {previous:.6f} to {stamp:.6f} s: estimator reset')
-        elif 'gap' in estimate.flags:
+        elif 'gap' in flags:
             self._warn('gap', f'{stamp - previous:.3f} s gap in {self.config.input_topic} '
                        f'(max_gap {self.config.max_gap} s): filters restarted')
-        wrench = estimate.wrench
-        if not np.all(np.isfinite(wrench)):
+        wrench = estimate.wrench.tolist()   # Python floats: checked and packed cheaply
+        if not all(map(math.isfinite, wrench)):
             return self._skip('nonfinite', 'non-finite estimate not published (estimator reset)',
                               reset=True)
         self._pub.publish(self._encoder.encode(sec, nanosec, wrench))

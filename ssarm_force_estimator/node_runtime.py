@@ -18,7 +18,7 @@ from rclpy.context import Context
 from rclpy.exceptions import ParameterException
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.utilities import remove_ros_args
+from rclpy.utilities import get_default_context, remove_ros_args
 
 EXECUTORS = ('single', 'events')
 
@@ -37,13 +37,16 @@ def make_executor(kind: str = 'single', context: Context | None = None) -> Execu
 def spin_until_shutdown(executor: Executor, context: Context | None = None,
                         period: float = 0.1) -> None:
     """Spin until the context shuts down (Ctrl-C, SIGTERM, rclpy.shutdown) and return quietly."""
+    # spin_once returns after each callback: the check runs once a sample, so straight on the
+    # context rather than through rclpy.ok's default-context lookup.
+    ok = (context or get_default_context()).ok
     try:
-        while rclpy.ok(context=context):
+        while ok():
             executor.spin_once(timeout_sec=period)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RuntimeError:  # rclpy's RCLError too
-        if rclpy.ok(context=context):
+        if ok():
             raise  # a real failure, not the context going away under a signal
 
 

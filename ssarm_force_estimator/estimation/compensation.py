@@ -72,6 +72,7 @@ class ResidualPipeline:
         # The compiled acceleration-form pipeline's filter states (kernels.acceleration_residual)
         self.kernel_state = np.zeros((6, self.model.n))
         self.kernel_primed = np.zeros(6, dtype=bool)
+        self._steady_cache: tuple | None = None   # (dt, theta, arguments) of steady_arguments
 
     def set_correction_state(self, ly: np.ndarray, ly2: np.ndarray | None,
                              theta: np.ndarray) -> None:
@@ -124,8 +125,15 @@ class ResidualPipeline:
         """
         if self.state is None or self.form != 'acceleration' or self.keep_acceleration:
             return None
-        return self._kernel_arguments(lowpass_alpha(dt, self.cutoff), theta,
-                                      self.size > 0 and bool(theta.any()))
+        single = dt.shape[0] == 1
+        cached = self._steady_cache
+        if single and cached is not None and cached[0] == dt[0] and cached[1] is theta:
+            return cached[2]   # one sample at the same step and theta: the same arguments
+        arguments = self._kernel_arguments(lowpass_alpha(dt, self.cutoff), theta,
+                                           self.size > 0 and bool(theta.any()))
+        if single:
+            self._steady_cache = (float(dt[0]), theta, arguments)
+        return arguments
 
     def _run_acceleration(self, dt: np.ndarray, alpha: np.ndarray, q: np.ndarray,
                           qd: np.ndarray, tau: np.ndarray, theta: np.ndarray,

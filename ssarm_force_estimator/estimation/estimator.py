@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ssarm_force_estimator.estimation.calibration import LeastSquares, Regressor
@@ -52,6 +54,7 @@ class Estimator:
         self.r_v = joint_vector(config.r_v, n, 'r_v')
         self.estimated = np.zeros(6, dtype=bool)
         self.estimated[list(self.indices)] = True
+        self._zeros = np.zeros(3 * n)   # the finiteness test of one sample (`update`)
         calibrating = config.calibration != 'off' or config.calibrating
         self.regressor = (Regressor(model, config.calibration_terms, config.coulomb_velocity,
                                     config.stribeck_velocity)
@@ -129,9 +132,14 @@ class Estimator:
     def update(self, stamp_s: float, q: np.ndarray, qd: np.ndarray, effort: np.ndarray
                ) -> Estimate:
         """Process one sample; raise ValueError for a bad one (nothing is changed then)."""
-        q, qd, effort = (np.asarray(v, dtype=float).reshape(1, -1) for v in (q, qd, effort))
         stamp = float(stamp_s)
-        self._check(np.array([stamp]), q, qd, effort, strict=True)
+        try:   # three vectors of n values, in one copy (else _sample says what is wrong)
+            sample = np.array((q, qd, effort), dtype=float).reshape(3, 1, self.n)
+        except ValueError:
+            sample = self._sample(q, qd, effort)
+        # sample . 0 is 0 if every value is finite, else nan (0 inf = nan): one call for all.
+        if not (math.isfinite(stamp) and math.isfinite(np.vdot(sample, self._zeros))):
+            raise ValueError('non-finite stamp, position, velocity or effort')
         flags: list[str] = []
         if self._last_stamp is not None:
             if stamp == self._last_stamp:
@@ -142,7 +150,9 @@ class Estimator:
             elif stamp - self._last_stamp > self.config.max_gap:
                 self._restart()
                 flags.append('gap')
-        wrench = self._run(np.array([stamp]), q, qd, effort)[0]
+        step = 0.0 if self._last_stamp is None else stamp - self._last_stamp
+        q, qd, effort = sample[0], sample[1], sample[2]
+        wrench = self._run(np.array([stamp]), np.array([step]), q, qd, effort)[0]
         if self._last_in_window:
             flags.append(self._last_in_window)
         if self._last_singular:
@@ -156,7 +166,8 @@ class Estimator:
             rotate[:3, :3] = self._last_rotation.T
             rotate[3:, 3:] = self._last_rotation.T
             cov = rotate @ cov @ rotate.T
-        valid = not any(f in flags for f in ('calibrating', 'taring', 'singular'))
+        # Invalid while calibrating or taring (the window's flag) and near a singularity.
+        valid = not (self._last_in_window or self._last_singular)
         return Estimate(stamp=stamp, wrench=wrench, valid=valid, covariance=cov,
                         estimated=self.estimated.copy(), frame=self.config.frame,
                         flags=tuple(flags))
@@ -172,7 +183,7 @@ class Estimator:
         stamps = np.asarray(stamps, dtype=float).reshape(-1)
         q, qd, effort = (np.asarray(v, dtype=float) for v in (q, qd, effort))
         count = stamps.shape[0]
-        ok = self._check(stamps, q, qd, effort, strict=False)
+        ok = self._check(stamps, q, qd, effort)
         out = np.empty((count, 6))
         # Break the data into runs of good rows with increasing stamps and no gaps.
         good = np.flatnonzero(ok)
@@ -202,24 +213,44 @@ class Estimator:
                 breaks = ~contiguous[1:] | (steps <= 0.0) | (steps > self.config.max_gap)
                 stop = np.flatnonzero(breaks)
                 j = int(rows[stop[0]]) + 1 if stop.size else int(rows[-1]) + 1
-            out[i:j] = self._run(stamps[i:j], q[i:j], qd[i:j], effort[i:j])
+            out[i:j] = self._run(stamps[i:j], self._steps(stamps[i:j]), q[i:j], qd[i:j],
+                                 effort[i:j])
             i = j
         return out
 
     # --- time line --------------------------------------------------------------------------
 
-    def _check(self, stamps: np.ndarray, q: np.ndarray, qd: np.ndarray, effort: np.ndarray,
-               strict: bool) -> np.ndarray:
+    def _check(self, stamps: np.ndarray, q: np.ndarray, qd: np.ndarray, effort: np.ndarray
+               ) -> np.ndarray:
+        """Check the shapes (ValueError) and return which rows are finite."""
+        self._check_shapes(stamps.shape[0], q, qd, effort)
+        return (np.isfinite(stamps) & np.isfinite(q).all(1) & np.isfinite(qd).all(1)
+                & np.isfinite(effort).all(1))
+
+    def _check_shapes(self, rows: int, q: np.ndarray, qd: np.ndarray, effort: np.ndarray
+                      ) -> None:
+        """Raise ValueError naming the first of q, qd, effort that is not (rows, n)."""
         n = self.n
         for name, v in (('q', q), ('qd', qd), ('effort', effort)):
-            if v.ndim != 2 or v.shape != (stamps.shape[0], n):
-                raise ValueError(f'{name} must have shape ({stamps.shape[0]}, {n}) in joint '
+            if v.ndim != 2 or v.shape != (rows, n):
+                raise ValueError(f'{name} must have shape ({rows}, {n}) in joint '
                                  f'order {list(self.model.joint_names)}, got {v.shape}')
-        ok = (np.isfinite(stamps) & np.isfinite(q).all(1) & np.isfinite(qd).all(1)
-              & np.isfinite(effort).all(1))
-        if strict and not ok.all():
-            raise ValueError('non-finite stamp, position, velocity or effort')
-        return ok
+
+    def _sample(self, q: np.ndarray, qd: np.ndarray, effort: np.ndarray) -> np.ndarray:
+        """Return q, qd and effort of other shapes as one sample (3, 1, n), or ValueError why not.
+
+        Each may have any shape of n values (a column, a row); one of another size is named.
+        """
+        rows = [np.asarray(v, dtype=float).reshape(1, -1) for v in (q, qd, effort)]
+        self._check_shapes(1, *rows)
+        return np.array(rows)
+
+    def _steps(self, stamps: np.ndarray) -> np.ndarray:
+        """Return the steps dt to each stamp of a run from the last one processed (0 at start)."""
+        dt = np.empty(stamps.shape[0])
+        dt[0] = stamps[0] - (self._last_stamp if self._last_stamp is not None else stamps[0])
+        dt[1:] = stamps[1:] - stamps[:-1]
+        return dt
 
     def _start_window(self, duration: float, fit: bool) -> None:
         self._window = duration if duration > 0.0 else None
@@ -255,14 +286,10 @@ class Estimator:
         self.pipeline.reset()
         self._method_restart()
 
-    def _run(self, stamps: np.ndarray, q: np.ndarray, qd: np.ndarray, tau: np.ndarray
-             ) -> np.ndarray:
+    def _run(self, stamps: np.ndarray, dt: np.ndarray, q: np.ndarray, qd: np.ndarray,
+             tau: np.ndarray) -> np.ndarray:
         """Process a run of good samples with increasing stamps (no gap, no reset inside)."""
         count = stamps.shape[0]
-        prev = self._last_stamp if self._last_stamp is not None else stamps[0]
-        dt = np.empty(count)
-        dt[0] = stamps[0] - prev
-        dt[1:] = stamps[1:] - stamps[:-1]
         if (self._window is None and not self.calibrating and self.r_tare is not None
                 and not self._pending_instant_tare):
             fused = self._steady_run(dt, q, qd, tau)

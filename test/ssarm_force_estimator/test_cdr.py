@@ -41,6 +41,7 @@ def test_wrench_encoding_equals_rclpy(frame):
     expected = serialize_message(msg)     # its padding bytes are not zeroed: compare decoded
     wrench = np.array([1.0, -2.0, 3.5, 0.25, -0.5, 9.0])
     for raw in (WrenchEncoder(frame).encode(12, 345, wrench),
+                WrenchEncoder(frame).encode(12, 345, wrench.tolist()),
                 encode_wrenches(np.array([12 * 10**9 + 345]), wrench[None], frame)[0]):
         assert len(raw) == len(expected)
         assert deserialize_message(raw, WrenchStamped) == msg
@@ -58,6 +59,7 @@ def test_joint_state_decoder_follows_layout_changes():
         _joint_state(['j1', 'j2'], [0.1, 0.2], [1.0, 2.0], [3.0, 4.0]),
         _joint_state(['j1', 'j2'], [0.3, 0.4], [1.5, 2.5], [3.5, 4.5], sec=6),
         _joint_state(['j1', 'j2'], [0.3, 0.4], [1.5, 2.5], []),           # no effort
+        _joint_state(['j1', 'j2'], [0.3, 0.4], [], [3.5, 4.5]),           # same size, no velocity
         _joint_state(['joint_a', 'b', 'c'], [1, 2, 3], [4, 5, 6], [7, 8, 9], frame='x'),
         _joint_state([], [], [], []),
     ]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -15,7 +16,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from ssarm_force_estimator.estimator_node import EstimatorNode
+from ssarm_force_estimator.estimator_node import EstimatorNode, LatencyHistogram
 from ssarm_force_estimator.model import RobotModel
 from ssarm_force_estimator.resources import default_urdf_path
 
@@ -45,6 +46,31 @@ def test_bad_parameters_rejected_on_start_and_on_set(ros_context, name, value, r
         assert not result.successful and reason.split("'")[0] in result.reason
         assert node.set_parameters([Parameter('cutoff', value=30.0)])[0].successful
         assert node.config.cutoff == 30.0
+    finally:
+        node.destroy_node()
+
+
+def test_latency_histogram_percentiles():
+    hist = LatencyHistogram()
+    assert math.isnan(hist.percentile(50.0))
+    for k in range(1, 101):
+        hist.add(k * 1e-5)                       # 10 us .. 1 ms
+    # The upper edge of the bin (40 a decade) holding the 50th value, 0.5 ms.
+    assert 5e-4 <= hist.percentile(50.0) <= 5e-4 * 10 ** (1 / 40)
+    assert hist.percentile(100.0) == hist.maximum == 1e-3
+    hist.add(0.0)                                # below 1 us and above 10 s: the end bins
+    hist.add(100.0)
+    assert hist.counts[0] == 1 and hist.counts[-1] == 1 and hist.count == 102
+
+
+def test_joint_names_mapping(ros_context):
+    node = EstimatorNode(context=ros_context)
+    try:
+        assert node._indices(tuple(JOINTS)) is None           # chain order: used as it is
+        reordered = ('joint_4', 'joint_2', 'joint_1', 'joint_3', 'gripper')
+        assert list(node._indices(reordered)) == [2, 1, 3, 0]
+        assert 'lacks joints' in node._indices(('joint_1', 'joint_2'))
+        assert 'repeat' in node._indices((*JOINTS, 'joint_1'))
     finally:
         node.destroy_node()
 

@@ -95,6 +95,29 @@ def test_update_rejects_bad_samples_without_changing_state(nominal, synth):
     assert 'reset' in e.flags and est.resets == resets + 1
 
 
+@pytest.mark.parametrize('bad', [np.nan, np.inf, -np.inf])
+@pytest.mark.parametrize('where', ['stamp', 'q', 'qd', 'effort'])
+def test_update_rejects_every_non_finite_value(nominal, where, bad):
+    est = make_estimator(nominal, EstimatorConfig(method='kalman'))
+    q = np.array([0.3, 0.8, -1.4, -1.2])
+    vectors = {'q': q, 'qd': np.zeros(4), 'effort': nominal.gravity_torques(q)}
+    first = est.update(0.0, **vectors)
+    for joint in range(4):
+        bad_vectors = dict(vectors)
+        stamp = 0.001
+        if where == 'stamp':
+            stamp = bad
+        else:
+            bad_vectors[where] = vectors[where].copy()
+            bad_vectors[where][joint] = bad
+        with pytest.raises(ValueError, match='non-finite'):
+            est.update(stamp, **bad_vectors)
+    assert est.stamp == first.stamp
+    # Any array-like of n values per vector is a sample (a column, a row, a list).
+    e = est.update(0.001, q.reshape(4, 1), list(vectors['qd']), vectors['effort'][None])
+    assert np.all(np.isfinite(e.wrench)) and e.stamp == 0.001
+
+
 def test_tare_zeroes_a_constant_bias(nominal, synth):
     est = make_estimator(nominal, EstimatorConfig(method='momentum_observer', tare_duration=0.0))
     q = np.array([0.3, 0.8, -1.4, -1.2])

@@ -172,7 +172,7 @@ def test_tool_frame_rotates_the_wrench(nominal, synth):
     assert e.frame == 'tool'
 
 
-@pytest.mark.parametrize('method', ['sise', 'momentum_observer'])
+@pytest.mark.parametrize('method', ['sise', 'kalman', 'momentum_observer'])
 def test_any_chain_full_wrench_on_six_joints(method, synth):
     """A generic 6-joint URDF: all six wrench components, noise-free known answer."""
     model = RobotModel.from_urdf(synth.chain_urdf(6), 'base_link', 'tip')
@@ -187,7 +187,9 @@ def test_any_chain_full_wrench_on_six_joints(method, synth):
     est = make_estimator(model, EstimatorConfig(method=method, components='wrench',
                                                 singular_threshold=0.01))
     w = est.update_batch(d.t, d.q, d.qd, d.effort)
-    assert np.allclose(w[t > 0.8], wrench[t > 0.8], atol=0.05)
+    # kalman's random-walk prior (tuned for the simulator's noise) settles later after the step.
+    settled = t > (1.1 if method == 'kalman' else 0.8)
+    assert np.allclose(w[settled], wrench[settled], atol=0.05)
     with pytest.raises(ValueError, match='observable'):
         make_estimator(RobotModel.from_urdf(synth.chain_urdf(4), 'base_link', 'tip'),
                        EstimatorConfig(components='wrench'))

@@ -22,6 +22,8 @@ ssarm_estimator:
     #                                explain (the paper's R_w = 0.15 read as var(tau_d,k -
     #                                tau_d,k-1)); r_v is added to it
     velocity_variance: [0.000001]  # (rad/s)^2: noise of the measured joint velocity
+    learn_velocity_noise: true   # replace velocity_variance by what a free-motion calibration
+    #                              measures (lag-2 covariance of the residual's difference)
     components: force            # force (3 components) | wrench (6; needs n >= 6 joints)
     singular_threshold: 0.05     # m: smallest singular value of J^T before damping
 

@@ -34,6 +34,7 @@ DESCRIPTIONS = {
                             '(kalman; 1 or n values)',
     'velocity_variance': 'noise variance of the measured joint velocity, (rad/s)^2 (kalman; 1 '
                          'or n values)',
+    'learn_velocity_noise': 'a free-motion calibration measures velocity_variance (kalman)',
     'compensation': 'nominal model removed before estimation: none | gravity | full',
     'm_bar': 'diagonal of the constant inertia estimate M_bar, kg m^2 (1 or n values; empty: '
              'diag M(0))',

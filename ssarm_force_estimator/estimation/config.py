@@ -38,6 +38,7 @@ class EstimatorConfig:
     force_rate: float = 3.0
     disturbance_variance: tuple[float, ...] = (0.075,)
     velocity_variance: tuple[float, ...] = (1e-6,)
+    learn_velocity_noise: bool = True
     components: str = 'force'
     singular_threshold: float = 0.05
     tare_duration: float = 0.1

@@ -22,6 +22,7 @@ from ssarm_force_estimator.estimation.kernels import (
     acceleration_dynamics_kalman,
     dynamics_kalman,
 )
+from ssarm_force_estimator.estimation.noise import NoiseStatistics
 from ssarm_force_estimator.estimation.projection import damping, input_matrix
 from ssarm_force_estimator.model import RobotModel
 
@@ -36,15 +37,35 @@ class KalmanEstimator(Estimator):
     _indices_array: np.ndarray | None = None
 
     def __init__(self, model: RobotModel, config: EstimatorConfig) -> None:
+        self.noise = NoiseStatistics(model.n)
         super().__init__(model, config)
         self.pipeline.keep_mass = True
         self.torque_variance = (joint_vector(config.disturbance_variance, self.n,
                                              'disturbance_variance') + self.r_v)
         self.velocity_variance = joint_vector(config.velocity_variance, self.n,
                                               'velocity_variance')
+        self.noise_learned = False
 
     def _method_restart(self) -> None:
         self._started = False
+        self.noise.break_chain()
+
+    def _stats_clear(self) -> None:
+        super()._stats_clear()
+        self.noise.clear()
+
+    def _accumulate(self, sig: Signals, start: int, stop: int) -> None:
+        super()._accumulate(sig, start, stop)
+        if sig.regressor is not None and stop > start:   # a fit collects: the force is zero
+            self.noise.add(sig.raw[start:stop], sig.mass[start:stop], sig.dt[start:stop])
+
+    def _finish(self, fit: bool) -> None:
+        if fit and self.config.learn_velocity_noise:
+            learned = self.noise.velocity_variance()
+            if learned is not None:
+                self.velocity_variance = learned
+                self.noise_learned = True
+        super()._finish(fit)
 
     def _start(self, g0: np.ndarray, rho0: np.ndarray) -> np.ndarray:
         """Start the filter from one low-passed sample (DLS force, measured velocity): F."""

@@ -1,0 +1,56 @@
+"""Velocity-noise identification from a force-free window (the kalman method's R_n).
+
+While the force is known to be zero (free-motion calibration), the unfiltered residual is
+e_k = w_k + D_k (n_k - n_{k-1}) + (model error), with n the velocity noise (variance s_j per
+joint), D = M(q) / dt and w the joint torque the model does not explain. Its first difference
+u_k = e_k - e_{k-1} removes the slowly varying model error. The velocity noise enters u through
+the second difference n_k - 2 n_{k-1} + n_{k-2}, whose lag-2 autocovariance is s, so per joint i
+  cov(u_i,k, u_i,k-2) = sum_j D_ij^2 s_j    (+ the lag-2 autocovariance of w_k - w_{k-1})
+n equations for the n unknowns s. A white w has no lag-2 term. The joint torque in a servoed
+arm is not quite white (the servo reacts to the disturbance), so the torque variance itself is
+not identified this way: on the simulator var(u) - 6 cov_2 came out negative on one joint.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class NoiseStatistics:
+    """Accumulate the lag-2 statistics of a residual's difference over chunks; solve for s."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.clear()
+
+    def clear(self) -> None:
+        """Forget everything (a new window)."""
+        self.count = 0
+        self.lag2 = np.zeros(self.n)              # sum u_i,k u_i,k-2
+        self.gain = np.zeros((self.n, self.n))    # sum D_ij^2
+        self.break_chain()
+
+    def break_chain(self) -> None:
+        """The next sample does not follow the last one (a gap or restart)."""
+        self._history = np.zeros((0, self.n))     # the last residuals (at most 3)
+
+    def add(self, residual: np.ndarray, mass: np.ndarray, dt: np.ndarray) -> None:
+        """Add N consecutive samples: unfiltered residual (N, n), M(q) (N, n, n), dt (N,)."""
+        e = np.concatenate([self._history, residual])
+        self._history = e[-3:].copy()
+        if e.shape[0] < 4:
+            return
+        u = np.diff(e, axis=0)
+        start = e.shape[0] - residual.shape[0]   # u[k] ends at e[k + 1]; count new ones only
+        first = max(start - 1, 2)
+        self.lag2 += (u[first:] * u[first - 2:-2]).sum(axis=0)
+        rows = slice(first + 1 - start, None)    # the samples whose u was counted
+        self.gain += ((mass[rows] / dt[rows, None, None]) ** 2).sum(axis=0)
+        self.count += u.shape[0] - first
+
+    def velocity_variance(self, floor: float = 1e-12) -> np.ndarray | None:
+        """Return the per-joint velocity noise variance s (n,); None below 100 samples."""
+        if self.count < 100:
+            return None
+        solution = np.linalg.lstsq(self.gain / self.count, self.lag2 / self.count, rcond=None)
+        return np.maximum(solution[0], floor)

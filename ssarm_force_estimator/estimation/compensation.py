@@ -34,12 +34,13 @@ class Signals:
     qdd: np.ndarray          # (N, n) filtered acceleration (raw unless keep_acceleration)
     tau: np.ndarray          # (N, n) measured torque
     dt: np.ndarray           # (N,) step to each sample
-    raw: np.ndarray | None = None   # (N, n) unfiltered residual + Y theta (acceleration form)
-    mass: np.ndarray | None = None  # (N, n, n) the residual's M(q), only with keep_mass
-    q: np.ndarray | None = None     # (N, n) positions (to redo `mass` after a fit)
-    # While a fit collects samples: the unfiltered residual without Y theta, and Y itself.
-    raw_model: np.ndarray | None = None      # (N, n)
-    raw_regressor: np.ndarray | None = None  # (N, n, p)
+    # The acceleration form also returns:
+    unfiltered: np.ndarray | None = None  # (N, n) unfiltered residual + Y theta
+    frames: tuple | None = None           # the joint frames (rotations, origins)
+    mass: np.ndarray | None = None        # (N, n, n) the residual's M(q), only with keep_mass
+    # and, while a fit collects samples, the unfiltered residual without Y theta and Y itself.
+    unfiltered_model: np.ndarray | None = None      # (N, n)
+    unfiltered_regressor: np.ndarray | None = None  # (N, n, p)
 
 
 class ResidualPipeline:
@@ -146,15 +147,15 @@ class ResidualPipeline:
         """
         n = self.model.n
         q = np.ascontiguousarray(q, dtype=float)
-        jac, residual, correction, qdd_raw, raw = kernels.acceleration_residual(
+        jac, residual, correction, qdd_raw, unfiltered, frames = kernels.acceleration_residual(
             q, *(np.ascontiguousarray(v, dtype=float) for v in (qd, tau)), dt,
             *self._kernel_arguments(alpha, theta, use_regressor and not keep_regressor))
         new_state: dict[str, np.ndarray] = {}
-        ly = raw_model = raw_regressor = None
+        ly = unfiltered_model = unfiltered_regressor = None
         if use_regressor and keep_regressor:
             y = self.regressor(q, qd, qdd_raw)
-            raw_model, raw_regressor = raw, y
-            raw = raw + y @ theta
+            unfiltered_model, unfiltered_regressor = unfiltered, y
+            unfiltered = unfiltered + y @ theta
             ly = lowpass(y, alpha, st['ly'] if not fresh and 'ly' in st else y[0])
             new_state['ly'] = ly[-1].copy()
             correction = ly @ theta
@@ -174,23 +175,27 @@ class ResidualPipeline:
                 new_state['qdd2'] = qdd_f[-1].copy()
         self.state = new_state
         return Signals(jacobian=jac, residual=residual, correction=correction, regressor=ly,
-                       qdd=qdd_f, tau=tau, dt=dt, raw=raw,
-                       mass=self._mass(q, theta) if self.keep_mass else None, q=q,
-                       raw_model=raw_model, raw_regressor=raw_regressor)
+                       qdd=qdd_f, tau=tau, dt=dt, unfiltered=unfiltered, frames=frames,
+                       mass=self._mass(frames, 0, theta) if self.keep_mass else None,
+                       unfiltered_model=unfiltered_model,
+                       unfiltered_regressor=unfiltered_regressor)
 
-    def _mass(self, q: np.ndarray, theta: np.ndarray) -> np.ndarray:
-        """Return the residual's inertia matrices (N, n, n) for the calibration theta."""
-        return kernels.filter_mass(np.ascontiguousarray(q), self._chain,
-                                   self.model.kernel_bodies(),
-                                   kernels.COMPENSATIONS[self.compensation], self.m_bar,
-                                   self.regressor.correction_terms(theta)[3])
+    def _mass(self, frames: tuple, start: int, theta: np.ndarray) -> np.ndarray:
+        """Return the residual's inertia matrices from sample `start` on, for theta."""
+        rotations, origins = frames
+        return kernels.filter_mass(
+            np.ascontiguousarray(rotations[start:]), np.ascontiguousarray(origins[start:]),
+            self.model.axes, self.model.prismatic, self.model.kernel_bodies(),
+            kernels.COMPENSATIONS[self.compensation], self.m_bar,
+            self.regressor.correction_terms(theta)[3])
 
     def refit(self, sig: Signals, start: int, theta: np.ndarray) -> None:
         """A fit changed theta at sample `start` of the chunk: redo its unfiltered terms."""
-        if sig.raw_regressor is not None:
-            sig.raw[start:] = sig.raw_model[start:] + sig.raw_regressor[start:] @ theta
+        if sig.unfiltered_regressor is not None:
+            sig.unfiltered[start:] = (sig.unfiltered_model[start:]
+                                      + sig.unfiltered_regressor[start:] @ theta)
         if sig.mass is not None:
-            sig.mass[start:] = self._mass(sig.q[start:], theta)
+            sig.mass[start:] = self._mass(sig.frames, start, theta)
 
     def _run_momentum(self, dt: np.ndarray, alpha: np.ndarray, q: np.ndarray,
                       qd: np.ndarray, tau: np.ndarray, theta: np.ndarray,

@@ -57,7 +57,8 @@ class KalmanEstimator(Estimator):
     def _accumulate(self, sig: Signals, start: int, stop: int) -> None:
         super()._accumulate(sig, start, stop)
         if sig.regressor is not None and stop > start:   # a fit collects: the force is zero
-            self.noise.add(sig.raw[start:stop], sig.mass[start:stop], sig.dt[start:stop])
+            self.noise.add(sig.unfiltered[start:stop], sig.mass[start:stop],
+                           sig.dt[start:stop])
 
     def _finish(self, fit: bool) -> None:
         if fit and self.config.learn_velocity_noise:
@@ -83,7 +84,7 @@ class KalmanEstimator(Estimator):
                 ) -> tuple[np.ndarray, np.ndarray]:
         g_all = input_matrix(sig.jacobian[start:stop], self.indices)
         _, singular = damping(g_all, self.config.singular_threshold)
-        raw = sig.raw[start:stop] - self.r_tare
+        unfiltered = sig.unfiltered[start:stop] - self.r_tare
         out = np.empty((stop - start, self.m))
         k0 = 0
         if not self._started:   # from the low-passed residual: one raw sample is too noisy
@@ -91,7 +92,7 @@ class KalmanEstimator(Estimator):
             k0 = 1
         forces, self._delta, self._force, self._p = dynamics_kalman(
             np.ascontiguousarray(sig.mass[start + k0:stop]), np.ascontiguousarray(g_all[k0:]),
-            np.ascontiguousarray(raw[k0:]), np.ascontiguousarray(sig.dt[start + k0:stop]),
+            np.ascontiguousarray(unfiltered[k0:]), np.ascontiguousarray(sig.dt[start + k0:stop]),
             self.torque_variance, self.velocity_variance, self._q_f, self._delta, self._force,
             self._p)
         out[k0:] = forces

@@ -25,6 +25,16 @@ COMPENSATIONS = {'none': 0, 'gravity': 1, 'full': 2}
 
 
 @numba.njit(cache=True)
+def scaled_bodies(bodies: tuple, scale: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return the bodies' (masses, first moments, origin inertias), link k's times scale[k]."""
+    masses, moments, inertias, _ = bodies
+    n = masses.shape[0]
+    return (masses * scale, moments * scale.reshape(n, 1),
+            inertias * scale.reshape(n, 1, 1))
+
+
+@numba.njit(cache=True)
 def model_correction(rotations: np.ndarray, origins: np.ndarray, qd: np.ndarray,
                      qdd: np.ndarray, axes: np.ndarray, prismatic: np.ndarray, bodies: tuple,
                      terms: tuple) -> np.ndarray:
@@ -37,7 +47,7 @@ def model_correction(rotations: np.ndarray, origins: np.ndarray, qd: np.ndarray,
     with gravity, and each body scaled by its theta at (qd = 0, qdd) without gravity, which is
     sum_k theta_k M_k(q) qdd.
     """
-    masses, moments, inertias, minus_g = bodies
+    minus_g = bodies[3]
     (c_offset, c_mass, c_moment, c_scale, c_visc, c_coul, c_strib, v_c, v_s) = terms
     count, n = qd.shape
     y = np.empty((count, n))
@@ -52,9 +62,9 @@ def model_correction(rotations: np.ndarray, origins: np.ndarray, qd: np.ndarray,
         y += newton_euler(rotations, origins, zeros, zeros, axes, prismatic, c_mass, c_moment,
                           np.zeros((n, 3, 3)), minus_g)
     if np.any(c_scale != 0.0):
-        y += newton_euler(rotations, origins, zeros, qdd, axes, prismatic, c_scale * masses,
-                          moments * c_scale.reshape(n, 1),
-                          inertias * c_scale.reshape(n, 1, 1), np.zeros(3))
+        masses, moments, inertias = scaled_bodies(bodies, c_scale)
+        y += newton_euler(rotations, origins, zeros, qdd, axes, prismatic, masses, moments,
+                          inertias, np.zeros(3))
     return y
 
 
@@ -62,8 +72,7 @@ def model_correction(rotations: np.ndarray, origins: np.ndarray, qd: np.ndarray,
 def acceleration_residual(q: np.ndarray, qd: np.ndarray, tau: np.ndarray, dt: np.ndarray,
                           alpha: np.ndarray, chain: tuple, bodies: tuple, compensation: int,
                           m_bar: np.ndarray, correct: bool, correction_terms: tuple,
-                          order: int, state: np.ndarray, primed: np.ndarray
-                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                          order: int, state: np.ndarray, primed: np.ndarray) -> tuple:
     """The acceleration-form residual pipeline (compensation.py) over N samples.
 
     Per sample: joint frames, tip Jacobian, qdd = backward difference of qd, the nominal model
@@ -73,8 +82,8 @@ def acceleration_residual(q: np.ndarray, qd: np.ndarray, tau: np.ndarray, dt: np
     (masses, first moments, origin inertias, minus gravity), correction_terms as
     model_correction takes them. state (6, n): qd, r1, r2, c1, c2, spare, updated in place;
     primed (6,) flags which rows hold a value (a fresh filter starts from its first input).
-    Returns the Jacobians (N, 6, n), residuals (N, n), corrections (N, n), raw qdd (N, n) and
-    the unfiltered residual plus correction (N, n).
+    Returns the Jacobians (N, 6, n), residuals (N, n), corrections (N, n), raw qdd (N, n),
+    the unfiltered residual plus correction (N, n) and the joint frames (rotations, origins).
     """
     offset_rot, offset_pos, axes, prismatic, tip = chain
     masses, moments, inertias, minus_g = bodies
@@ -119,7 +128,7 @@ def acceleration_residual(q: np.ndarray, qd: np.ndarray, tau: np.ndarray, dt: np
                 value = state[r]
             for i in range(n):
                 out[s, i] = value[i]
-    return jac, residual, correction, qdd, x + y
+    return jac, residual, correction, qdd, x + y, (rotations, origins)
 
 
 @numba.njit(cache=True)
@@ -135,9 +144,13 @@ def smallest_singular_values(g: np.ndarray) -> np.ndarray:
                 for a in range(n):
                     s += g[k, a, i] * g[k, a, j]
                 gram[i, j] = s
-        smallest = _smallest_eigenvalue_3(gram) if m == 3 else -1.0
-        if smallest < 1e-6 * (gram[0, 0] + gram[1, 1] + gram[2, 2] if m == 3 else 0.0):
-            smallest = np.min(symmetric_eigen(gram)[0])   # general, and exact near zero
+        smallest = -1.0
+        if m == 3:   # closed form, unless near zero where it loses digits
+            smallest = _smallest_eigenvalue_3(gram)
+            if smallest < 1e-6 * (gram[0, 0] + gram[1, 1] + gram[2, 2]):
+                smallest = -1.0
+        if smallest < 0.0:
+            smallest = np.min(symmetric_eigen(gram)[0])
         out[k] = np.sqrt(max(smallest, 0.0))
     return out
 
@@ -158,29 +171,22 @@ def _smallest_eigenvalue_3(a: np.ndarray) -> float:
 
 
 @numba.njit(cache=True)
-def filter_mass(q: np.ndarray, chain: tuple, bodies: tuple, compensation: int,
-                m_bar: np.ndarray, inertia_scale: np.ndarray) -> np.ndarray:
-    """Return the inertia matrix the residual uses, per sample (N, n, n).
+def filter_mass(rotations: np.ndarray, origins: np.ndarray, axes: np.ndarray,
+                prismatic: np.ndarray, bodies: tuple, compensation: int, m_bar: np.ndarray,
+                inertia_scale: np.ndarray) -> np.ndarray:
+    """Return the inertia matrix the residual uses, per sample (N, n, n), from the joint frames.
 
     full: the nominal M(q) with the calibrated inertia scales (link k's inertial parameters
     times 1 + s_k: M is linear in them); none / gravity: diag(M_bar) plus the calibrated
     sum of s_k M_k(q).
     """
-    offset_rot, offset_pos, axes, prismatic, _ = chain
-    masses, moments, inertias, _ = bodies
-    count, n = q.shape
-    rotations, origins = chain_frames(q, offset_rot, offset_pos, axes, prismatic)
-    scale = inertia_scale + 1.0 if compensation == 2 else inertia_scale.copy()
-    scaled_moments = moments.copy()
-    scaled_inertias = inertias.copy()
-    for k in range(n):
-        scaled_moments[k] *= scale[k]
-        scaled_inertias[k] *= scale[k]
-    out = mass_matrices(rotations, origins, axes, prismatic, masses * scale, scaled_moments,
-                        scaled_inertias)
-    if compensation != 2:
-        for s in range(count):
-            for i in range(n):
+    full = compensation == 2
+    masses, moments, inertias = scaled_bodies(
+        bodies, inertia_scale + 1.0 if full else inertia_scale)
+    out = mass_matrices(rotations, origins, axes, prismatic, masses, moments, inertias)
+    if not full:
+        for s in range(out.shape[0]):
+            for i in range(out.shape[1]):
                 out[s, i, i] += m_bar[i]
     return out
 
@@ -307,7 +313,7 @@ def acceleration_dynamics_kalman(q: np.ndarray, qd: np.ndarray, tau: np.ndarray,
     (N,), the filter's delta, force and P, and the last low-passed residual (what a tare
     takes). Start-up, tare and calibration windows run the general (unfused) path.
     """
-    jac, residual, correction, _, raw = acceleration_residual(
+    jac, residual, correction, _, unfiltered, frames = acceleration_residual(
         q, qd, tau, dt, alpha, chain, bodies, compensation, m_bar, correct, correction_terms,
         order, state, primed)
     count, n = q.shape
@@ -315,15 +321,16 @@ def acceleration_dynamics_kalman(q: np.ndarray, qd: np.ndarray, tau: np.ndarray,
     last_raw = residual[count - 1] + correction[count - 1]
     for s in range(count):
         for i in range(n):
-            raw[s, i] -= r_tare[i]
+            unfiltered[s, i] -= r_tare[i]
     g = np.empty((count, n, m))
     for s in range(count):
         for i in range(n):
             for j in range(m):
                 g[s, i, j] = jac[s, indices[j], i]
     singular = smallest_singular_values(g) < threshold
-    mass = filter_mass(q, chain, bodies, compensation, m_bar, correction_terms[3])
-    forces, delta, force, p = dynamics_kalman(mass, g, raw, dt, torque_variance,
+    mass = filter_mass(frames[0], frames[1], chain[2], chain[3], bodies, compensation, m_bar,
+                       correction_terms[3])
+    forces, delta, force, p = dynamics_kalman(mass, g, unfiltered, dt, torque_variance,
                                               velocity_variance, q_f, delta, force, p)
     wrench = np.zeros((count, 6))
     for s in range(count):

@@ -71,11 +71,12 @@ def test_filter_mass_is_the_calibrated_inertia_matrix(nominal):
     regressor = Regressor(nominal, ('inertia',), 0.01)
     correction = np.stack([regressor.inertia_regressor(q, np.tile(np.eye(n)[j], (5, 1))) @ scale
                            for j in range(n)], axis=-1)
-    chain, bodies = nominal.kernel_chain(), nominal.kernel_bodies()
+    frames = (*nominal.joint_frames(q), nominal.axes, nominal.prismatic)
+    bodies = nominal.kernel_bodies()
     m_bar = np.array([1.0, 2.0, 3.0, 4.0])
-    full = filter_mass(q, chain, bodies, COMPENSATIONS['full'], m_bar, scale)
+    full = filter_mass(*frames, bodies, COMPENSATIONS['full'], m_bar, scale)
     assert np.allclose(full, nominal.mass_matrix(q) + correction, atol=1e-12)
-    pure = filter_mass(q, chain, bodies, COMPENSATIONS['none'], m_bar, scale)
+    pure = filter_mass(*frames, bodies, COMPENSATIONS['none'], m_bar, scale)
     assert np.allclose(pure, np.diag(m_bar) + correction, atol=1e-12)
 
 

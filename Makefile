@@ -12,11 +12,11 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install -q --disable-pip-version-check -r requirements.txt
 	$(PY) -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e .
-	$(PY) -m ssarm_force_estimator.tools.precompile
+	$(PY) -m ssarm_graph.precompile
 	touch $(STAMP)
 
 demo: setup
-	$(PY) -m ssarm_force_estimator.tools.wiping_demo
+	$(PY) -m ssarm_graph.wiping_demo
 
 test: setup lint
 	$(PY) -m pytest -q

@@ -13,7 +13,7 @@ CONSOLE_SCRIPTS = [
     'ssarm_sim = ssarm_sim.node:main',
     'ssarm_estimator = ssarm_force_estimator.estimator_node:main',
     'ssarm_impedance = ssarm_impedance.node:main',
-    'ssarm_bringup = ssarm_force_estimator.tools.bringup:main',
+    'ssarm_bringup = ssarm_graph.bringup:main',
     'ssarm_record = ssarm_force_estimator.tools.record:main',
     'ssarm_replay = ssarm_force_estimator.tools.replay:main',
     'ssarm_evaluate = ssarm_force_estimator.tools.evaluate:main',
@@ -26,6 +26,7 @@ setup(
         'ssarm_force_estimator', 'ssarm_force_estimator.*',
         'ssarm_sim', 'ssarm_sim.*',
         'ssarm_impedance', 'ssarm_impedance.*',
+        'ssarm_graph', 'ssarm_graph.*',
     ]),
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),

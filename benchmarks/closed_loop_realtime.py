@@ -5,7 +5,7 @@ Usage: .venv/bin/python benchmarks/closed_loop_realtime.py [--rates 1.0] [--feed
 For each real-time factor R, runs `ssarm_bringup --real-time-factor R --until-done` (no
 lockstep: the simulator is paced at R x wall-clock time and steps whether or not the controller
 has answered) beside an `ssarm_record` of the ground truth, the estimate and the task phase (a
-fourth process), then judges the run from that bag as `make demo` does (tools.wiping_demo:
+fourth process), then judges the run from that bag as `make demo` does (ssarm_graph.wiping_demo:
 ground-truth contact force from 1 s after the first contact to 1 s before lift-off) and counts
 what real time costs: JointStates no command answered (the simulator's shutdown summary) and
 the controller's watchdog holds (no wrench fresher than 20 ms of sim time).
@@ -29,7 +29,7 @@ import numpy as np
 
 from ssarm_force_estimator.cdr import WrenchDecoder
 from ssarm_force_estimator.tools.bag_io import open_reader
-from ssarm_force_estimator.tools.wiping_demo import Trace, evaluate
+from ssarm_graph.wiping_demo import Trace, evaluate
 
 
 def trace_from_bag(path: Path) -> tuple[Trace, dict[str, int]]:
@@ -77,7 +77,7 @@ def run(rate: float, feedback: str, workdir: Path) -> str:
             [sys.executable, '-m', 'ssarm_force_estimator.tools.record', '-o', str(bag),
              *JUDGED_TOPICS], stdout=out, stderr=subprocess.STDOUT)
         time.sleep(2.0)
-        command = [sys.executable, '-m', 'ssarm_force_estimator.tools.bringup', '--feedback',
+        command = [sys.executable, '-m', 'ssarm_graph.bringup', '--feedback',
                    feedback, '--real-time-factor', str(rate), '--until-done']
         start = time.perf_counter()
         try:

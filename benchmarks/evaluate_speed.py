@@ -24,7 +24,7 @@ from ssarm_force_estimator.estimation import METHODS, EstimatorConfig, make_esti
 from ssarm_force_estimator.model import RobotModel
 from ssarm_force_estimator.resources import default_urdf_path
 from ssarm_force_estimator.tools.evaluate import Progress, evaluate_bag, read_bag
-from ssarm_force_estimator.tools.sim_bag import write_bag
+from ssarm_graph.sim_bag import write_bag
 
 NAMES = ('joint_1', 'joint_2', 'joint_3', 'joint_4')
 

@@ -9,7 +9,7 @@ topics ssarm_sim publishes (/joint_states with the JTS efforts, /ft_sensor/wrenc
 truth): the same messages as recording the ssarm_sim node, without pacing a ROS graph in real
 time. Each bag is then scored for every estimation method with evaluate_bag, the code path of
 `ssarm_evaluate BAG --method M` (default settings, 0.3 s settling window). The wiping comparison
-runs the ROS node graph of ssarm_force_estimator/tools/wiping_demo.py (sim in lockstep,
+runs the ROS node graph of ssarm_graph/wiping_demo.py (sim in lockstep,
 estimator, impedance controller) once per feedback source. Writes docs/results.md and the PNGs
 in docs/figures/.
 """
@@ -59,7 +59,7 @@ def run_cases(cases: list[str], duration: float, seed: int, bags: Path,
               ) -> dict[str, dict[str, Any]]:
     """Simulate, write and evaluate every case; return {case: {method: Evaluation}}."""
     from ssarm_force_estimator.tools.evaluate import evaluate_bag
-    from ssarm_force_estimator.tools.sim_bag import simulate, write_bag
+    from ssarm_graph.sim_bag import simulate, write_bag
     from ssarm_sim.simulator import SimConfig
 
     results: dict[str, dict[str, Any]] = {}
@@ -209,9 +209,9 @@ def plot_trace(traces: dict[str, np.ndarray], path: Path) -> None:
 
 
 def run_wiping(figures: Path) -> tuple[str, list[Any]] | None:
-    """Run the wiping comparison of tools/wiping_demo.py; return its table and results."""
+    """Run the wiping comparison of ssarm_graph/wiping_demo.py; return its table and results."""
     try:
-        from ssarm_force_estimator.tools import wiping_demo
+        from ssarm_graph import wiping_demo
     except ImportError:
         return None
     results = []
@@ -342,7 +342,7 @@ def markdown(results: dict[str, dict[str, Any]], methods: tuple[str, ...], ns: A
     else:
         table, runs = wiping
         lines += [f'Position-based impedance control holding 2 N on the table '
-                  f'(`ssarm_force_estimator/tools/wiping_demo.py`: ssarm_sim in lockstep, '
+                  f'(`ssarm_graph/wiping_demo.py`: ssarm_sim in lockstep, '
                   f'ssarm_estimator and ssarm_impedance as ROS nodes in one process, topics '
                   f'collected in-process, no bag recorded); judged by the ground truth from '
                   f'1 s after the first contact to 1 s before '

@@ -6,7 +6,14 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ('ssarm_force_estimator', 'ssarm_sim', 'ssarm_impedance')
+PACKAGES = ('ssarm_force_estimator', 'ssarm_sim', 'ssarm_impedance', 'ssarm_graph')
+# Package-level layering: a package imports only the packages below it.
+PACKAGE_DEPENDS = {
+    'ssarm_force_estimator': set(),
+    'ssarm_sim': {'ssarm_force_estimator'},
+    'ssarm_impedance': {'ssarm_force_estimator'},
+    'ssarm_graph': {'ssarm_force_estimator', 'ssarm_sim', 'ssarm_impedance'},
+}
 LAYERS = ('model', 'core', 'node', 'tool')
 ROS_FREE = ('model', 'core')
 
@@ -20,7 +27,7 @@ def module_name(path: Path) -> str:
 
 def layer(name: str) -> str:
     parts = name.split('.')
-    if 'tools' in parts:
+    if parts[0] == 'ssarm_graph' or 'tools' in parts:
         return 'tool'
     if parts[-1].startswith('node') or parts[-1].endswith('_node') or 'nodes' in parts:
         return 'node'
@@ -86,6 +93,21 @@ def test_nothing_imports_upward_and_the_core_is_ros_free() -> None:
             other = internal(target, known)
             if other and LAYERS.index(layer(other)) > mine:
                 violations.append(f'{name} ({layer(name)}) imports {other} ({layer(other)})')
+    assert sorted(set(violations)) == []
+
+
+def test_packages_import_only_downward() -> None:
+    known = modules()
+    violations = []
+    for name, tree in known.items():
+        package = name.split('.')[0]
+        for target in imports(tree, name):
+            other = internal(target, known)
+            if other is None:
+                continue
+            root = other.split('.')[0]
+            if root != package and root not in PACKAGE_DEPENDS[package]:
+                violations.append(f'{name} ({package}) imports {other} ({root})')
     assert sorted(set(violations)) == []
 
 

@@ -1,1 +1,1 @@
-"""Command-line tools on top of the nodes and the core: bringup, record, replay, evaluate."""
+"""Command-line tools on top of the nodes and the core: record, replay, evaluate, model."""

@@ -14,7 +14,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from ssarm_force_estimator.node_runtime import make_executor
-from ssarm_force_estimator.tools.bringup import graph, make_nodes
+from ssarm_graph.bringup import graph, make_nodes
 
 # A short task: 6 cm strokes, approach from 1 cm.
 SHORT = {'wipe.start': [0.45, -0.03], 'wipe.end': [0.45, 0.03], 'approach.height': 0.01,

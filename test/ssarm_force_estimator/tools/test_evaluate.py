@@ -16,7 +16,7 @@ from ssarm_force_estimator.model import RobotModel
 from ssarm_force_estimator.resources import default_urdf_path
 from ssarm_force_estimator.tools import evaluate
 from ssarm_force_estimator.tools.bag_io import open_reader, typestore
-from ssarm_force_estimator.tools.sim_bag import simulate, write_bag
+from ssarm_graph.sim_bag import simulate, write_bag
 
 REPO = Path(__file__).resolve().parents[3]
 NAMES = ('joint_1', 'joint_2', 'joint_3', 'joint_4')
@@ -239,7 +239,7 @@ def test_console_error_has_no_traceback(tmp_path):
 def test_decoding_mixed_layouts_matches_rosbags():
     """Messages of several byte layouts decode like rosbags' deserialiser, fast path or not."""
     from ssarm_force_estimator.cdr import decode_joint_states, decode_wrenches
-    from ssarm_force_estimator.tools.sim_bag import encode_joint_states
+    from ssarm_graph.sim_bag import encode_joint_states
 
     store = typestore()
     rng = np.random.default_rng(5)

@@ -3,7 +3,7 @@
 The kernels (model.kernels, estimation.kernels, the simulator's friction solve, the IK) are
 compiled on first use and cached beside their sources (`__pycache__`, `cache=True`). Compiling
 all of them takes about 20-30 s here; doing it at set-up keeps that pause out of the first
-demo and out of a node's first callbacks. Usage: python -m ssarm_force_estimator.tools.precompile
+demo and out of a node's first callbacks. Usage: python -m ssarm_graph.precompile
 """
 
 from __future__ import annotations

@@ -22,7 +22,7 @@ import numpy as np
 
 from ssarm_force_estimator.node_runtime import make_executor
 from ssarm_force_estimator.resources import config_dir
-from ssarm_force_estimator.tools.bringup import graph, make_nodes
+from ssarm_graph.bringup import graph, make_nodes
 
 DEFAULT_OUTPUT = Path('results') / 'wiping_demo'
 PAPER_ERROR_PERCENT = 4.15

@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from ssarm_force_estimator.tools import bringup
+from ssarm_graph import bringup
 
 ROOT = Path(__file__).resolve().parents[3]
 
@@ -42,7 +42,7 @@ def alive(pid: int) -> bool:
 
 def launch(*args: str) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=f'{ROOT}{os.pathsep}{os.environ.get("PYTHONPATH", "")}')
-    return subprocess.Popen([sys.executable, '-m', 'ssarm_force_estimator.tools.bringup', *args],
+    return subprocess.Popen([sys.executable, '-m', 'ssarm_graph.bringup', *args],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
 
 

@@ -25,12 +25,31 @@ from typing import Any
 
 from ssarm_force_estimator.cdr import MessageError, decode_stamp
 from ssarm_force_estimator.node_runtime import make_executor
+from ssarm_force_estimator.params_file import read_node_params
 from ssarm_force_estimator.resources import config_dir
 
 FEEDBACK = ('estimated', 'ft_sensor', 'none')
 STOP_GRACE = 5.0  # s a child gets after SIGINT (and again after SIGTERM)
-RECORD_TOPICS = ('/joint_states', '/ft_sensor/wrench', '/estimated_wrench', '/joint_commands',
-                 '/ssarm_impedance/desired_wrench', '/ssarm_impedance/state', '/clock')
+# What --record records, with the types the recorder subscribes with before the graph starts
+# (ssarm_record --type). /joint_states comes last: the simulator's first step waits for its
+# readers, and DDS announces a participant's readers in creation order, so once the simulator
+# has matched the recorder's /joint_states reader it has matched all the others too.
+RECORD_TYPES = {
+    '/ft_sensor/wrench': 'geometry_msgs/msg/WrenchStamped',
+    '/estimated_wrench': 'geometry_msgs/msg/WrenchStamped',
+    '/joint_commands': 'sensor_msgs/msg/JointState',
+    '/ssarm_impedance/desired_wrench': 'geometry_msgs/msg/WrenchStamped',
+    '/ssarm_impedance/state': 'std_msgs/msg/String',
+    '/ssarm_estimator/events': 'std_msgs/msg/Header',
+    '/clock': 'rosgraph_msgs/msg/Clock',
+    '/joint_states': 'sensor_msgs/msg/JointState',
+}
+RECORD_TOPICS = tuple(RECORD_TYPES)
+ESTIMATOR_PARAMS = 'ssarm_estimator.params.yaml'   # written into the bag folder by --record
+NODES = {'sim': 'ssarm_sim', 'estimator': 'ssarm_estimator', 'impedance': 'ssarm_impedance',
+         'record': 'ssarm_record'}
+JOINT_STATE_READERS = 2   # the estimator and the controller, wherever they run
+RECORD_QOS_DEPTH = 1000   # the simulator's publisher history when recording (1 s at 1 kHz)
 
 
 @dataclass
@@ -62,25 +81,79 @@ def _ros_value(value: Any) -> str:
 def graph(feedback: str = 'estimated', gui: bool = False,
           sim_overrides: dict[str, Any] | None = None,
           estimator_overrides: dict[str, Any] | None = None,
-          impedance_overrides: dict[str, Any] | None = None) -> list[NodeSpec]:
-    """Return the three nodes of the wiping task, in start order (the simulator last)."""
-    folder = config_dir()
+          impedance_overrides: dict[str, Any] | None = None,
+          extra_params_files: dict[str, list[Path]] | None = None) -> list[NodeSpec]:
+    """Return the three nodes of the wiping task, in start order (the simulator last).
 
-    def files(*names: str) -> list[Path]:
-        return [folder / name for name in names if (folder / name).is_file()]
+    `extra_params_files` maps a node name (ssarm_sim, ...) to params files read after its
+    config/*.yaml (later files win, as with repeated `--params-file`).
+    """
+    folder = config_dir()
+    extra = extra_params_files or {}
+
+    def files(node: str, name: str) -> list[Path]:
+        own = [folder / name] if (folder / name).is_file() else []
+        return own + list(extra.get(node, []))
 
     # The estimator and the controller read /joint_states: the first step waits for both to
     # be matched (and for the command publisher), so no answer is lost to discovery.
     sim = {'scenario': 'wiping', 'lockstep': True, 'real_time_factor': 0.0,
-           'wait_for_subscribers': 2, 'wait_for_commands': True}
+           'wait_for_subscribers': JOINT_STATE_READERS, 'wait_for_commands': True}
     if gui:
         sim['gui'] = True
     return [
-        NodeSpec('ssarm_estimator', files('estimator.yaml'), dict(estimator_overrides or {})),
-        NodeSpec('ssarm_impedance', files('impedance.yaml'),
+        NodeSpec('ssarm_estimator', files('ssarm_estimator', 'estimator.yaml'),
+                 dict(estimator_overrides or {})),
+        NodeSpec('ssarm_impedance', files('ssarm_impedance', 'impedance.yaml'),
                  {'feedback': feedback, **(impedance_overrides or {})}),
-        NodeSpec('ssarm_sim', files('sim.yaml'), {**sim, **(sim_overrides or {})}),
+        NodeSpec('ssarm_sim', files('ssarm_sim', 'sim.yaml'), {**sim, **(sim_overrides or {})}),
     ]
+
+
+def merged_params(spec: NodeSpec) -> dict[str, Any]:
+    """Return the parameters a node gets from its params files and overrides, merged."""
+    values: dict[str, Any] = {}
+    for path in spec.params_files:
+        values.update(read_node_params(path, spec.name))
+    values.update(spec.overrides)
+    return values
+
+
+def write_params_file(spec: NodeSpec, path: Path) -> None:
+    """Write the node's merged parameters as one ROS 2 params file (for ssarm_evaluate)."""
+    import yaml
+
+    text = yaml.safe_dump({spec.name: {'ros__parameters': merged_params(spec)}},
+                          sort_keys=False, default_flow_style=None)
+    path.write_text(f'# {spec.name} parameters of this recording (ssarm_bringup --record)\n'
+                    + text, encoding='utf-8')
+
+
+def parse_nodes(text: str | None, record: bool) -> list[str]:
+    """Return the node names of `--nodes` (None: the whole graph), ValueError if malformed."""
+    if text is None:
+        chosen = ['sim', 'estimator', 'impedance']
+    else:
+        chosen = [part.strip() for part in text.split(',') if part.strip()]
+        unknown = [part for part in chosen if part not in NODES]
+        if unknown or not chosen:
+            raise ValueError(f'--nodes takes a comma-separated subset of {", ".join(NODES)}; '
+                             f'got {text!r}')
+    if 'record' in chosen and not record:
+        raise ValueError('--nodes record needs --record BAG')
+    if record and 'record' not in chosen:
+        chosen.append('record')
+    return [name for name in NODES if name in chosen]
+
+
+def check_params_files(node: str, paths: list[Path]) -> None:
+    """Raise ValueError (one line) unless every path is a readable params file for `node`."""
+    for path in paths:
+        try:
+            read_node_params(path, node)
+        except ValueError as exc:
+            text = ' '.join(str(exc).split())
+            raise ValueError(f'{node} params file: {text}') from None
 
 
 def executable(name: str) -> list[str]:
@@ -189,7 +262,17 @@ def build_parser() -> argparse.ArgumentParser:
                         help='record the run with ssarm_record into this bag folder')
     parser.add_argument('--in-process', action='store_true',
                         help='run the three nodes on one executor in this process')
+    parser.add_argument('--nodes', default=None, metavar='LIST',
+                        help='start only these nodes here: a comma-separated subset of sim, '
+                             'estimator, impedance, record (default: sim,estimator,impedance, '
+                             'and record with --record); the others run elsewhere, e.g. on '
+                             'another machine (README, "Two machines")')
     parser.add_argument('--gui', action='store_true', help='open the PyBullet viewer')
+    for node in ('sim', 'estimator', 'impedance'):
+        parser.add_argument(f'--{node}-params-file', type=Path, action='append', default=[],
+                            metavar='FILE', dest=f'{node}_params_files',
+                            help=f'ROS params file for ssarm_{node}, read after '
+                                 f'config/{node}.yaml (repeatable; later files win)')
     parser.add_argument('--real-time-factor', type=float, default=0.0, metavar='R',
                         help='0 (default): lockstep, as fast as the loop allows; R > 0: no '
                              'lockstep, the simulator paced at R x wall-clock time')
@@ -204,15 +287,21 @@ class _Stop:
         self.signal = signum
 
 
-def _wait_for_subscribers(executor: Any, watch: Watch, topic: str, count: int, stop: _Stop,
-                          children: list[tuple[str, subprocess.Popen]],
-                          timeout: float = 20.0) -> None:
-    """Spin until `count` subscribers of `topic` exist (or timeout, a signal, a dead child)."""
+def _wait_until(executor: Any, ready: Any, stop: _Stop,
+                children: list[tuple[str, subprocess.Popen]], timeout: float = 20.0) -> bool:
+    """Spin until `ready()` (or timeout, a signal, a dead child); return ready()."""
     start = time.monotonic()
-    while watch.node.count_subscribers(topic) < count and stop.signal is None and \
-            time.monotonic() - start < timeout and \
+    while not ready() and stop.signal is None and time.monotonic() - start < timeout and \
             all(process.poll() is None for _, process in children):
         executor.spin_once(timeout_sec=0.05)
+    return bool(ready())
+
+
+def recorder_ready(node: Any, topics: tuple[str, ...] = RECORD_TOPICS) -> bool:
+    """Tell whether ssarm_record's subscriptions to every topic are in the graph."""
+    return all(any(info.node_name == 'ssarm_record'
+                   for info in node.get_subscriptions_info_by_topic(topic))
+               for topic in topics)
 
 
 def _finished(watch: Watch, ns: argparse.Namespace) -> str:
@@ -236,8 +325,29 @@ def main(args: list[str] | None = None) -> int:
     if not math.isfinite(ns.real_time_factor) or ns.real_time_factor < 0.0:
         print('ssarm_bringup: --real-time-factor must be >= 0', file=sys.stderr)
         return 2
+    extra = {f'ssarm_{node}': [path.absolute() for path in getattr(ns, f'{node}_params_files')]
+             for node in ('sim', 'estimator', 'impedance')}
+    try:
+        for node, paths in extra.items():
+            check_params_files(node, paths)
+    except ValueError as error:
+        print(f'ssarm_bringup: {error}', file=sys.stderr)
+        return 2
+    try:
+        chosen = parse_nodes(ns.nodes, ns.record is not None)
+    except ValueError as error:
+        print(f'ssarm_bringup: {error}', file=sys.stderr)
+        return 2
     paced = {'lockstep': False, 'real_time_factor': ns.real_time_factor}
-    specs = graph(ns.feedback, ns.gui, paced if ns.real_time_factor > 0.0 else None)
+    readers = JOINT_STATE_READERS + ('record' in chosen)
+    sim = {**(paced if ns.real_time_factor > 0.0 else {}), 'wait_for_subscribers': readers}
+    if 'record' in chosen and ns.real_time_factor == 0.0:
+        # A reliable writer keeps only qos_depth samples for a reader that has not acknowledged
+        # them: a recorder starved of CPU for more than 10 steps would lose messages. (Paced,
+        # qos_depth also bounds the simulator's catch-up bursts: left alone there.)
+        sim['qos_depth'] = RECORD_QOS_DEPTH
+    all_specs = graph(ns.feedback, ns.gui, sim, extra_params_files=extra)
+    specs = [spec for spec in all_specs if spec.name in {NODES[name] for name in chosen}]
     stop = _Stop()
     previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
     children: list[tuple[str, subprocess.Popen]] = []
@@ -247,23 +357,34 @@ def main(args: list[str] | None = None) -> int:
     status = 0
     nodes: list[Any] = []
     try:
-        if ns.record is not None:
-            command = [*executable('ssarm_record'), '-o', str(ns.record), *RECORD_TOPICS]
-            children.append(('ssarm_record', subprocess.Popen(command, start_new_session=True)))
-            time.sleep(1.0)  # let the recorder come up before the first message
         watch = Watch(context, clock=ns.duration is not None)
         executor = make_executor('events', context)
         executor.add_node(watch.node)
-        if ns.in_process:
+        if 'record' in chosen:
+            # The recorder subscribes to every topic first; the graph starts once it has.
+            types = [f'--type={topic}={msgtype}' for topic, msgtype in RECORD_TYPES.items()]
+            command = [*executable('ssarm_record'), '-o', str(ns.record), *types]
+            print(f'ssarm_bringup: starting {" ".join(command)}', flush=True)
+            children.append(('ssarm_record', subprocess.Popen(command, start_new_session=True)))
+            ready = _wait_until(executor, lambda: recorder_ready(watch.node), stop, children)
+            if not ready and stop.signal is None and children[-1][1].poll() is None:
+                raise RuntimeError('ssarm_record did not subscribe to its topics within 20 s')
+            if ready:
+                estimator = next(spec for spec in all_specs if spec.name == 'ssarm_estimator')
+                write_params_file(estimator, ns.record / ESTIMATOR_PARAMS)
+        if stop.signal is not None or any(process.poll() is not None for _, process in children):
+            pass   # the loop below reports it
+        elif ns.in_process:
             nodes = make_nodes(specs, context)
             for node in nodes:
                 executor.add_node(node)
         else:
-            for index, spec in enumerate(specs):
+            for spec in specs:
                 if spec.name == 'ssarm_sim':
-                    # Lockstep: let the listeners be discovered before the first step.
-                    _wait_for_subscribers(executor, watch, '/joint_states', index, stop,
-                                          children)
+                    # Lockstep: let the listeners be discovered before the first step (the
+                    # simulator waits for them too; they may run on another machine).
+                    _wait_until(executor, lambda: watch.node.count_subscribers(
+                        '/joint_states') >= readers, stop, children)
                 command = [*executable(spec.name), *spec.ros_args()]
                 print(f'ssarm_bringup: starting {" ".join(command)}', flush=True)
                 children.append((spec.name, subprocess.Popen(command, start_new_session=True)))
@@ -282,6 +403,9 @@ def main(args: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError, ImportError, ParameterException) as error:
         print(f'ssarm_bringup: {error}', file=sys.stderr, flush=True)
         status = 2
+    except (RuntimeError, OSError) as error:
+        print(f'ssarm_bringup: {error}', file=sys.stderr, flush=True)
+        status = 1
     finally:
         for node in nodes:
             node.destroy_node()

@@ -33,10 +33,16 @@ class Recorder(Node):
     The graph is polled every `poll_interval` seconds, so topics that appear after the start are
     picked up. Each topic is subscribed with a QoS compatible with all its publishers' offers,
     and those offers go into the bag's metadata (offered_qos_profiles), as `ros2 bag` does.
+
+    `types` (topic -> type name) are subscribed at once, in their order, before any publisher
+    exists (reliable, volatile: they match reliable publishers), so nothing published after
+    the recorder is up is lost; their bag connection is added at the first message, with the
+    offers known then.
     """
 
     def __init__(self, writer: Any, topics: list[str] | None, *, poll_interval: float = 0.5,
-                 use_sim_time: bool = False, log: Any = None, context: Any = None) -> None:
+                 use_sim_time: bool = False, log: Any = None, context: Any = None,
+                 types: dict[str, str] | None = None) -> None:
         from rclpy.parameter import Parameter
 
         super().__init__('ssarm_record', context=context, parameter_overrides=(
@@ -50,6 +56,8 @@ class Recorder(Node):
         self._warned: set[str] = set()
         self._log = log or (lambda text: print(f'ssarm_record: {text}', file=sys.stderr,
                                                flush=True))
+        for topic, msgtype in (types or {}).items():
+            self._subscribe(topic, [msgtype], None)
         self.poll_graph()
         self.create_timer(poll_interval, self.poll_graph)
 
@@ -86,17 +94,26 @@ class Recorder(Node):
                       f'its messages are not received (start the recorder after it, or make '
                       f'it reliable)')
 
-    def _subscribe(self, topic: str, types: list[str], offers: list[Any]) -> None:
+    def _add_connection(self, topic: str, msgtype: str, offers: list[Any]) -> Any:
+        return self.writer.add_connection(
+            topic, msgtype, typestore=typestore(),
+            offered_qos_profiles=[qos_from_rclpy(o.qos_profile) for o in offers
+                                  if o.topic_type == msgtype])
+
+    def _subscribe(self, topic: str, types: list[str], offers: list[Any] | None) -> None:
+        """Subscribe to `topic`; offers None: before any publisher, the connection comes later."""
         msgtype = types[0]
         if len(types) > 1:
             self._log(f'{topic} has several types {types}; recording {msgtype}')
         try:
             cls = message_class(msgtype)
             # Register the type first: unknown types fail here, before anything is written.
-            connection = self.writer.add_connection(
-                topic, msgtype, typestore=typestore(),
-                offered_qos_profiles=[qos_from_rclpy(o.qos_profile) for o in offers
-                                      if o.topic_type == msgtype])
+            if offers is None:
+                if msgtype not in typestore().fielddefs:
+                    raise BagError(f'message type {msgtype} is not in the bag typestore')
+                connection = None
+            else:
+                connection = self._add_connection(topic, msgtype, offers)
         except Exception as exc:  # unknown types raise rosbags' own errors
             self._skipped.add(topic)
             self._log(f'not recording {topic} [{msgtype}]: {one_line(exc)}')
@@ -106,16 +123,25 @@ class Recorder(Node):
         counts[topic] = 0
         clock = self.get_clock()
 
+        def connect() -> Any:
+            return self._add_connection(topic, msgtype, self.get_publishers_info_by_topic(topic))
+
         if self.use_sim_time_stamps:
             def callback(data: bytes) -> None:
+                nonlocal connection
+                if connection is None:
+                    connection = connect()
                 write(connection, clock.now().nanoseconds, data)
                 counts[topic] += 1
         else:
             def callback(data: bytes, info: dict) -> None:  # type: ignore[misc]
+                nonlocal connection
+                if connection is None:
+                    connection = connect()
                 write(connection, info['received_timestamp'] or time.time_ns(), data)
                 counts[topic] += 1
 
-        qos = subscription_qos([o.qos_profile for o in offers])
+        qos = subscription_qos([o.qos_profile for o in offers or []])
         self._recorded[topic] = self.create_subscription(cls, topic, callback, qos, raw=True)
         self._log(f'subscribed to {topic} [{msgtype}] ({qos.reliability.name.lower()}, '
                   f'{qos.durability.name.lower()})')
@@ -143,7 +169,24 @@ def build_parser() -> argparse.ArgumentParser:
                         help='seconds between graph polls for new topics (default 0.5)')
     parser.add_argument('--use-sim-time', action='store_true',
                         help='stamp messages with /clock time instead of the receive time')
+    parser.add_argument('--type', action='append', default=[], metavar='TOPIC=TYPE',
+                        dest='types',
+                        help='subscribe to TOPIC as TYPE (e.g. sensor_msgs/msg/JointState) at '
+                             'once, before it has a publisher (reliable), so nothing published '
+                             'after the recorder is up is missed; repeatable, subscribed in '
+                             'this order')
     return parser
+
+
+def parse_types(specs: list[str]) -> dict[str, str]:
+    """Return {topic: type} from TOPIC=TYPE strings (BagError naming a malformed one)."""
+    types: dict[str, str] = {}
+    for spec in specs:
+        topic, _, msgtype = spec.partition('=')
+        if not topic.startswith('/') or msgtype.count('/') != 2:
+            raise BagError(f'--type {spec!r}: expected /TOPIC=package/msg/Type')
+        types[topic] = msgtype
+    return types
 
 
 def open_writer(ns: argparse.Namespace) -> Any:
@@ -174,10 +217,17 @@ def main(args: list[str] | None = None) -> int:
     argv = sys.argv[1:] if args is None else list(args)
     own, ros_args = split_ros_args(argv)
     ns = build_parser().parse_args(own)
-    topics = None if ns.all else (ns.topics or list(DEFAULT_TOPICS))
     if ns.poll_interval <= 0.0:
         print('ssarm_record: --poll-interval must be positive', file=sys.stderr)
         return 2
+    try:
+        types = parse_types(ns.types)
+    except BagError as exc:
+        print(f'ssarm_record: {exc}', file=sys.stderr)
+        return 2
+    topics = None if ns.all else (ns.topics or ([] if types else list(DEFAULT_TOPICS)))
+    if topics is not None:
+        topics += [topic for topic in types if topic not in topics]
     try:
         writer = open_writer(ns)
     except BagError as exc:
@@ -200,7 +250,7 @@ def main(args: list[str] | None = None) -> int:
         rclpy.init(args=['ssarm_record', *ros_args], context=context,
                    signal_handler_options=SignalHandlerOptions.NO)
         recorder = Recorder(writer, topics, poll_interval=ns.poll_interval,
-                            use_sim_time=ns.use_sim_time, context=context)
+                            use_sim_time=ns.use_sim_time, context=context, types=types)
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(recorder)
         print(f'ssarm_record: recording to {ns.output} ({ns.storage}); '

@@ -1,4 +1,4 @@
-"""ssarm_bringup: in-process run for a sim duration, children stopped by PID, a dead child."""
+"""ssarm_bringup: in-process run, children stopped by PID, a dead child, params files."""
 
 from __future__ import annotations
 
@@ -9,11 +9,13 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
+import yaml
 
 from ssarm_graph import bringup
 
-ROOT = Path(__file__).resolve().parents[3]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def children_of(pid: int) -> list[int]:
@@ -67,6 +69,43 @@ def test_the_command_lines_carry_the_config_files_and_overrides() -> None:
     assert 'feedback:=none' in specs[1].ros_args()
 
 
+def test_params_files_come_after_the_config_files_in_their_order() -> None:
+    case_b, mine = ROOT / 'config' / 'case_b.yaml', Path('/tmp/mine.yaml')
+    specs = {s.name: s for s in bringup.graph(extra_params_files={
+        'ssarm_sim': [case_b, mine], 'ssarm_estimator': [mine]})}
+    files = [a for a in specs['ssarm_sim'].ros_args() if a.endswith('.yaml')]
+    assert files == [str(ROOT / 'config' / 'sim.yaml'), str(case_b), str(mine)]
+    files = [a for a in specs['ssarm_estimator'].ros_args() if a.endswith('.yaml')]
+    assert files == [str(ROOT / 'config' / 'estimator.yaml'), str(mine)]
+    assert [a for a in specs['ssarm_impedance'].ros_args() if a.endswith('.yaml')] == [
+        str(ROOT / 'config' / 'impedance.yaml')]
+
+
+@pytest.mark.parametrize('flag', ['--sim-params-file', '--estimator-params-file',
+                                  '--impedance-params-file'])
+def test_a_missing_or_unreadable_params_file_is_one_line_and_exit_2(
+        flag: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    broken = tmp_path / 'broken.yaml'
+    broken.write_text('a: [\n')
+    wrong = tmp_path / 'other_node.yaml'
+    wrong.write_text('some_node:\n  ros__parameters:\n    x: 1\n')
+    for path in (tmp_path / 'missing.yaml', broken, wrong, tmp_path):
+        assert bringup.main([flag, str(path)]) == 2
+        err = capsys.readouterr().err
+        assert err.count('\n') == 1 and err.startswith('ssarm_bringup: ') and str(path) in err
+        assert 'Traceback' not in err
+
+
+def test_a_params_file_reaches_its_node(tmp_path: Path,
+                                        capfd: pytest.CaptureFixture[str]) -> None:
+    """An out-of-range dt in a --sim-params-file is what the simulator node rejects."""
+    bad = tmp_path / 'bad_dt.yaml'
+    bad.write_text('/**:\n  ros__parameters:\n    dt: 0.5\n')
+    assert bringup.main(['--in-process', '--nodes', 'sim', '--duration', '0.05',
+                         '--sim-params-file', str(bad)]) == 2
+    assert 'dt out of range' in capfd.readouterr().err
+
+
 def test_in_process_stops_after_the_sim_duration() -> None:
     started = time.monotonic()
     assert bringup.main(['--in-process', '--feedback', 'ft_sensor', '--duration', '0.3']) == 0
@@ -93,3 +132,42 @@ def test_a_dead_child_stops_the_others_and_fails() -> None:
     assert 'exited with -9' in output
     assert not [pid for pid in children_of(process.pid) if alive(pid)]
     assert not [pid for pid in pids if alive(pid)]
+
+
+def bag_stamps(bag: Path) -> dict[str, list[int]]:
+    """Return the header stamps (ns) of every stamped topic in a bag, in bag order."""
+    from ssarm_force_estimator.cdr import decode_stamp
+    from ssarm_force_estimator.tools.bag_io import open_reader
+
+    reader = open_reader(bag)
+    stamps: dict[str, list[int]] = {}
+    try:
+        for connection, _, data in reader.messages():
+            if connection.msgtype != 'std_msgs/msg/String':
+                sec, nanosec = decode_stamp(bytes(data))
+                stamps.setdefault(connection.topic, []).append(sec * 10**9 + nanosec)
+    finally:
+        reader.close()
+    return stamps
+
+
+def test_a_recording_starts_at_the_first_step_and_has_no_gap(tmp_path: Path) -> None:
+    """The simulator starts once the recorder is subscribed: nothing is missing from the bag."""
+    bag = tmp_path / 'run'
+    process = launch('--feedback', 'ft_sensor', '--duration', '0.5', '--record', str(bag))
+    output, _ = process.communicate(timeout=120)
+    assert process.returncode == 0, output
+    stamps = bag_stamps(bag)
+    dt_ns = 1_000_000   # config/sim.yaml
+    for topic in ('/joint_states', '/ft_sensor/wrench', '/clock', '/joint_commands',
+                  '/estimated_wrench'):
+        series = stamps[topic]
+        assert series[0] in (0, dt_ns), (topic, series[:3])
+        assert set(map(int, np.diff(series))) == {dt_ns}, topic   # every step, in order
+        assert series[-1] >= 500 * dt_ns, topic
+    assert stamps['/ft_sensor/wrench'] == stamps['/joint_states']
+    # The estimator's parameters of the run are kept with the bag, for ssarm_evaluate.
+    params = yaml.safe_load((bag / bringup.ESTIMATOR_PARAMS).read_text())
+    assert params['ssarm_estimator']['ros__parameters']['method'] == yaml.safe_load(
+        (ROOT / 'config' / 'estimator.yaml').read_text())['ssarm_estimator'][
+        'ros__parameters']['method']

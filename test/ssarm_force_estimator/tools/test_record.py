@@ -168,6 +168,44 @@ def test_sigterm_closes_bag_in_storage(ros_context, tmp_path, storage, compressi
     assert positions == [1.0 + i for i in range(50)]
 
 
+def test_types_given_up_front_are_subscribed_before_any_publisher(ros_context, tmp_path):
+    """--type: subscribed at start (no graph poll needed), every message from the first kept."""
+    from rclpy.node import Node
+    from std_msgs.msg import Header
+
+    bag = tmp_path / 'bag'
+    # The graph is polled only at start, when no publisher exists: only --type can subscribe.
+    recorder = start_recorder('-o', str(bag), '--poll-interval', '1000',
+                              '--type', '/h2_early=std_msgs/msg/Header')
+    node = Node('record_test_early', context=ros_context)
+    try:
+        deadline = time.monotonic() + 15.0
+        while not any(i.node_name == 'ssarm_record'
+                      for i in node.get_subscriptions_info_by_topic('/h2_early')):
+            assert time.monotonic() < deadline and recorder.poll() is None, 'no subscription'
+            time.sleep(0.02)
+        pub = node.create_publisher(Header, '/h2_early', 10)
+        wait_matched(pub)
+        for i in range(50):
+            pub.publish(Header(frame_id=str(i)))
+        time.sleep(0.5)
+        code, err = stop(recorder)
+    finally:
+        node.destroy_node()
+    assert code == 0, err
+    meta = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    (topic,) = meta['topics_with_message_count']
+    assert topic['topic_metadata']['type'] == 'std_msgs/msg/Header'
+    assert [q['reliability'] for q in topic['topic_metadata']['offered_qos_profiles']] == [
+        'reliable']   # the publisher's offer, known at the first message
+    reader = open_reader(bag)
+    try:
+        got = [reader.deserialize(d, c.msgtype).frame_id for c, _, d in reader.messages()]
+    finally:
+        reader.close()
+    assert got == [str(i) for i in range(50)]
+
+
 def test_refuses_to_overwrite_without_force(tmp_path, capsys):
     """An existing bag is kept unless --force; a non-bag folder is never deleted."""
     bag = tmp_path / 'bag'
@@ -203,6 +241,10 @@ def test_bad_options(tmp_path, capsys):
     """Option errors are one line and a non-zero exit code."""
     assert record.main(['-o', str(tmp_path / 'b'), '--poll-interval', '0']) == 2
     assert 'must be positive' in capsys.readouterr().err
+    for spec in ('/x', 'x=std_msgs/msg/Header', '/x=Header'):
+        assert record.main(['-o', str(tmp_path / 'd'), '--type', spec]) == 2
+        assert 'expected /TOPIC=package/msg/Type' in capsys.readouterr().err
+    assert not (tmp_path / 'd').exists()
     assert record.main(['-o', str(tmp_path / 'c'), '-s', 'sqlite3',
                         '--storage-preset-profile', 'zstd']) == 1
     assert 'needs --storage mcap' in capsys.readouterr().err

@@ -9,17 +9,44 @@ Y holds, per joint chain, whatever the nominal URDF is likely to get wrong:
   tensor off by a common factor; M_k is link k's share of M(q)),
 - `viscous`: b_i qd_i, `coulomb`: c_i tanh(qd_i / v_c) (a smooth sign), and `stribeck`:
   s_i tanh(qd_i / v_c) exp(-(qd_i / v_s)^2) (the extra static friction near zero speed).
-While the force is known to be zero, theta is the ridge-regularised least-squares fit of the
-residual; unexcited directions stay at zero, i.e. at the nominal model.
+While the force is known to be zero, theta is fitted to the residual by `CalibrationFit`:
+- excitation-aware: a Gaussian prior centred on the nominal URDF (theta = 0) with physical
+  scales per parameter (a relative error of masses and first moments, an inertia scale of
+  order one, friction and offsets of the size of the residual); its weight is chosen by
+  h-block cross-validation over the window's time blocks, and "no correction" competes too,
+  so what the data did not excite stays at the nominal value and a short or poor window
+  cannot make the model worse on the data it did not fit;
+- physically consistent: every link keeps a positive share of its nominal inertia
+  (1 + s_k >= MIN_INERTIA_SCALE) and a non-negative mass; a bound that binds is held there and
+  the rest refitted (active set); the calibrated M(q) is then checked positive definite at
+  sampled configurations within the joint limits, and a fit that fails is refused with the
+  reason (the estimator keeps its last good model).
+Joints are weighted by the inverse variance of what the model leaves unexplained on each.
+See docs/calibration.md.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ssarm_force_estimator.estimation import kernels
 from ssarm_force_estimator.model import RobotModel
 from ssarm_force_estimator.model.spatial import cross
+
+TERM_SIZES = {'offset': 1, 'gravity': 4, 'inertia': 1, 'viscous': 1, 'coulomb': 1,
+              'stribeck': 1}
+PRIOR_RELATIVE = 0.3        # prior std of a link's mass / first moment, relative to nominal
+INERTIA_PRIOR = 1.0         # prior std of a link's inertia scale s_k
+MIN_INERTIA_SCALE = 0.05    # 1 + s_k >= this: a link keeps 5 % of its nominal inertia at least
+MAX_INERTIA_SCALE = 20.0    # 1 + s_k <= this
+BLOCK_SAMPLES = 250         # samples per cross-validation block (0.25 s at 1 kHz)
+MAX_BLOCKS = 32             # more blocks are merged pairwise (bounded memory)
+PRIOR_WEIGHTS = 10.0 ** np.arange(0.0, 9.0)   # candidate prior weights (1 = white-noise Bayes)
+CHECK_CONFIGURATIONS = 64   # configurations at which the calibrated M(q) is checked
+EXCITED = 0.5               # a parameter is "excited" when the data set over half its value
 
 
 class Regressor:
@@ -75,6 +102,69 @@ class Regressor:
         out = np.einsum('k,...kai,...ka->...ik', model.masses, lin, vel)
         out += np.einsum('...kai,...kab,...kb->...ik', ang, inertia_world, rot)
         return out
+
+    def parameter_names(self) -> list[str]:
+        """Return a readable name per parameter: term, then the joint (link of that joint)."""
+        names = []
+        for term in self.terms:
+            for joint in self.model.joint_names:
+                if term == 'gravity':
+                    names += [f'mass[{joint}]'] + [f'm*com_{a}[{joint}]' for a in 'xyz']
+                else:
+                    names.append(f'{term}[{joint}]')
+        return names
+
+    def slices(self) -> dict[str, slice]:
+        """Return where each term's parameters sit in theta."""
+        out, start = {}, 0
+        for term in self.terms:
+            size = TERM_SIZES[term] * self.model.n
+            out[term] = slice(start, start + size)
+            start += size
+        return out
+
+    def prior_scales(self, torque_rms: np.ndarray, velocity_rms: np.ndarray) -> np.ndarray:
+        """Return the prior std of every parameter (its plausible size), in its own unit.
+
+        Masses and first moments: PRIOR_RELATIVE of the nominal value, plus a floor (a share of
+        the chain's mass, times the mean link length for moments) so that zero-mass links can
+        be corrected; inertia scales: INERTIA_PRIOR; offset, Coulomb and Stribeck: the size of
+        the joint's residual torque (3x for the offset); viscous: that over the joint speed.
+        """
+        model = self.model
+        n = model.n
+        torque = np.maximum(np.asarray(torque_rms, dtype=float),
+                            1e-3 * float(np.max(torque_rms, initial=0.0)) + 1e-9)
+        speed = np.maximum(np.asarray(velocity_rms, dtype=float), 1e-3)
+        masses = np.asarray(model.masses, dtype=float)
+        reach = (np.linalg.norm(model.offsets[:, :3, 3], axis=1).sum()
+                 + np.linalg.norm(model.tip_offset[:3, 3]))
+        length = max(reach / n, 0.05)
+        mass_std = PRIOR_RELATIVE * masses + 0.05 * max(masses.sum(), 1e-3) / n
+        moment_std = (PRIOR_RELATIVE * np.abs(masses[:, None] * model.coms)
+                      + mass_std[:, None] * length)
+        parts = {'offset': 3.0 * torque, 'inertia': np.full(n, INERTIA_PRIOR),
+                 'viscous': torque / speed, 'coulomb': torque, 'stribeck': torque,
+                 'gravity': np.concatenate([mass_std[:, None], moment_std], axis=1).ravel()}
+        return np.concatenate([parts[t] for t in self.terms]) if self.terms else np.zeros(0)
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Return (lower, upper) bounds of theta: what keeps the model physical.
+
+        A link's mass stays >= 0 (its first-moment correction >= -m_k) and its inertia scale
+        within [MIN_INERTIA_SCALE - 1, MAX_INERTIA_SCALE - 1], so M(q) = sum_k (1 + s_k) M_k(q)
+        stays positive definite wherever the nominal one is.
+        """
+        lower = np.full(self.size, -np.inf)
+        upper = np.full(self.size, np.inf)
+        where = self.slices()
+        if 'gravity' in where:
+            rows = np.arange(where['gravity'].start, where['gravity'].stop, 4)
+            lower[rows] = -np.asarray(self.model.masses, dtype=float)
+        if 'inertia' in where:
+            lower[where['inertia']] = MIN_INERTIA_SCALE - 1.0
+            upper[where['inertia']] = MAX_INERTIA_SCALE - 1.0
+        return lower, upper
 
     def __call__(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray | None = None
                  ) -> np.ndarray:
@@ -140,33 +230,278 @@ class Regressor:
             model.axes, model.prismatic, model.kernel_bodies(), self.correction_terms(theta))
 
 
-class LeastSquares:
-    """Accumulated normal equations of a ridge-regularised linear fit r ~ Y theta."""
 
-    def __init__(self, size: int, ridge: float) -> None:
-        self.size = size
+
+@dataclass
+class _Block:
+    """Per-joint normal equations of one time block of samples."""
+
+    normal: np.ndarray      # (n, p, p) sum Y_i^T Y_i per joint i
+    rhs: np.ndarray         # (n, p) sum Y_i^T r_i
+    square: np.ndarray      # (n,) sum r_i^2
+    count: int = 0
+
+    def merge(self, other: _Block) -> _Block:
+        return _Block(self.normal + other.normal, self.rhs + other.rhs,
+                      self.square + other.square, self.count + other.count)
+
+
+@dataclass
+class FitReport:
+    """What a calibration fit did: residuals, excitation, conditioning, bounds, refusal."""
+
+    names: list[str]
+    theta: np.ndarray
+    rms_before: np.ndarray           # (n,) RMS of the (low-passed) residual, nominal model
+    rms_after: np.ndarray            # (n,) RMS after the fit
+    excited: np.ndarray              # (p,) bool: the data set most of this parameter
+    resolution: np.ndarray           # (p,) 0 (prior only) ... 1 (data only)
+    prior_weight: float              # chosen weight of the prior (inf: no correction)
+    condition: float                 # condition number of the prior-scaled normal matrix
+    effective_parameters: float      # sum of the resolutions
+    at_bound: list[str] = field(default_factory=list)
+    samples: int = 0
+    blocks: int = 0
+    refused: str = ''                # why the fit was refused ('' if accepted)
+    min_mass_eigenvalue: float = float('nan')
+
+
+class CalibrationFit:
+    """The free-motion fit of theta (see the module docstring): accumulate, then `solve`.
+
+    `mass_matrices(theta)` returns the estimator's calibrated M(q) (K, n, n) at the check
+    configurations (None: no check).
+    """
+
+    def __init__(self, regressor: Regressor | None, n: int, ridge: float = 0.0,
+                 mass_matrices: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
+        self.regressor = regressor
+        self.size = regressor.size if regressor is not None else 0
+        self.n = n
         self.ridge = ridge
+        self.mass_matrices = mass_matrices
+        self.report: FitReport | None = None
         self.clear()
 
     def clear(self) -> None:
         """Forget every sample."""
-        self.normal = np.zeros((self.size, self.size))
-        self.rhs = np.zeros(self.size)
+        self.blocks: list[_Block] = []
+        self.block_samples = BLOCK_SAMPLES
         self.count = 0
 
-    def add(self, regressor: np.ndarray, target: np.ndarray) -> None:
-        """Add samples: regressor (N, n, p), target (N, n)."""
-        if self.size == 0 or regressor.shape[0] == 0:
-            self.count += regressor.shape[0]
-            return
-        self.normal += np.einsum('kip,kiq->pq', regressor, regressor)
-        self.rhs += np.einsum('kip,ki->p', regressor, target)
-        self.count += regressor.shape[0]
+    def _new_block(self) -> _Block:
+        n, p = self.n, self.size
+        return _Block(np.zeros((n, p, p)), np.zeros((n, p)), np.zeros(n))
 
-    def solve(self) -> np.ndarray:
-        """Return theta; the ridge is relative to the mean diagonal, so it is unit-free."""
-        if self.size == 0 or self.count == 0:
+    def add(self, regressor: np.ndarray, target: np.ndarray) -> None:
+        """Add N consecutive samples: regressor (N, n, p), target (N, n)."""
+        count = regressor.shape[0]
+        self.count += count
+        if self.size == 0:
+            return
+        k = 0
+        while k < count:
+            if not self.blocks or self.blocks[-1].count >= self.block_samples:
+                if len(self.blocks) >= MAX_BLOCKS:
+                    self.blocks = [a.merge(b) for a, b in zip(self.blocks[::2],
+                                                              self.blocks[1::2], strict=True)]
+                    self.block_samples *= 2
+                if not self.blocks or self.blocks[-1].count >= self.block_samples:
+                    self.blocks.append(self._new_block())
+            block = self.blocks[-1]
+            take = min(count - k, self.block_samples - block.count)
+            y = regressor[k:k + take]
+            r = target[k:k + take]
+            for i in range(self.n):
+                yi = np.ascontiguousarray(y[:, i, :])
+                block.normal[i] += yi.T @ yi
+                block.rhs[i] += yi.T @ r[:, i]
+            block.square += np.einsum('ki,ki->i', r, r)
+            block.count += take
+            k += take
+
+    # --- solving ----------------------------------------------------------------------------
+
+    def _totals(self) -> _Block:
+        total = self._new_block()
+        for block in self.blocks:
+            total = total.merge(block)
+        return total
+
+    def solve(self) -> np.ndarray | None:
+        """Return theta, or None if the fit is refused (`report.refused` says why)."""
+        if self.size == 0 or self.count == 0 or not self.blocks:
+            self.report = None
             return np.zeros(self.size)
-        scale = max(float(np.trace(self.normal)) / self.size, 1e-12)
-        matrix = self.normal + self.ridge * scale * np.eye(self.size)
-        return np.linalg.solve(matrix, self.rhs)
+        reg = self.regressor
+        total = self._totals()
+        samples = max(total.count, 1)
+        torque_rms = np.sqrt(total.square / samples)
+        velocity_rms = np.ones(self.n)
+        where = reg.slices()
+        if 'viscous' in where:
+            rows = np.arange(where['viscous'].start, where['viscous'].stop)
+            velocity_rms = np.sqrt(total.normal[np.arange(self.n), rows, rows] / samples)
+        scales = reg.prior_scales(torque_rms, velocity_rms)
+        lower, upper = reg.bounds()
+        nominal_var = np.maximum(total.square / samples, 1e-12)
+        weights = 1.0 / nominal_var
+        theta, lam = self._fit(weights, scales, lower, upper)
+        after = self._residual_var(total, theta)
+        # Second pass: weight each joint by what the fitted model leaves unexplained on it.
+        weights = 1.0 / np.maximum(after, 1e-4 * nominal_var + 1e-12)
+        theta, lam = self._fit(weights, scales, lower, upper)
+        theta, refused, min_eig = self._check(theta, weights, scales, lower, upper, lam)
+        self.report = self._report(total, theta, weights, scales, lam, lower, upper, refused,
+                                   min_eig)
+        return None if refused else theta
+
+    def _residual_var(self, total: _Block, theta: np.ndarray) -> np.ndarray:
+        """Per-joint mean square of r - Y theta over the samples, from the normal equations."""
+        value = (total.square - 2.0 * total.rhs @ theta
+                 + np.einsum('p,ipq,q->i', theta, total.normal, theta))
+        return np.maximum(value, 0.0) / max(total.count, 1)
+
+    def _scaled(self, block: _Block, weights: np.ndarray, scales: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, float]:
+        """The joint-weighted, prior-scaled normal equations (A, g, c) of a block."""
+        a = np.einsum('i,ipq->pq', weights, block.normal) * scales[:, None] * scales[None, :]
+        g = (weights @ block.rhs) * scales
+        return a, g, float(weights @ block.square)
+
+    def _fit(self, weights: np.ndarray, scales: np.ndarray, lower: np.ndarray,
+             upper: np.ndarray) -> tuple[np.ndarray, float]:
+        """Return (theta, prior weight): cross-validated weight, then the bounded solve."""
+        parts = [self._scaled(b, weights, scales) for b in self.blocks]
+        a = sum(p[0] for p in parts)
+        g = sum(p[1] for p in parts)
+        floor = self.ridge * max(float(np.trace(a)) / self.size, 1e-300)
+        candidates = np.maximum(PRIOR_WEIGHTS, floor)
+        lam = self._cross_validate(parts, a, g, candidates)
+        if not np.isfinite(lam):
+            return np.zeros(self.size), lam
+        phi = _bounded_solve(a, g, lam, lower / scales, upper / scales)
+        return phi * scales, lam
+
+    def _cross_validate(self, parts: list, a: np.ndarray, g: np.ndarray,
+                        candidates: np.ndarray) -> float:
+        """Return the prior weight with the least held-out error (inf: no correction wins).
+
+        h-block: each block is predicted by a fit on the blocks that are not its neighbours
+        (a neighbour shares the held-out block's motion). Too few blocks: the largest weight.
+        """
+        count = len(parts)
+        if count < 3:
+            return float(candidates[-1])
+        gap = 1 if count >= 6 else 0
+        errors = np.zeros(len(candidates))
+        nominal = 0.0
+        for b, (a_b, g_b, c_b) in enumerate(parts):
+            out = [j for j in range(max(b - gap, 0), min(b + gap + 1, count))]
+            a_t = a - sum(parts[j][0] for j in out)
+            g_t = g - sum(parts[j][1] for j in out)
+            values, vectors = np.linalg.eigh(0.5 * (a_t + a_t.T))
+            projected = vectors.T @ g_t
+            values = np.maximum(values, 0.0)
+            for c, lam in enumerate(candidates):
+                phi = vectors @ (projected / (values + lam))
+                errors[c] += c_b - 2.0 * phi @ g_b + phi @ a_b @ phi
+            nominal += c_b
+        best = int(np.argmin(errors))
+        return float(candidates[best]) if errors[best] < nominal else float('inf')
+
+    def _check(self, theta: np.ndarray, weights: np.ndarray, scales: np.ndarray,
+               lower: np.ndarray, upper: np.ndarray, lam: float
+               ) -> tuple[np.ndarray, str, float]:
+        """Check theta finite and M(q) positive definite; else refit without the inertia term.
+
+        Return (theta, reason of a refusal or '', smallest eigenvalue of M found).
+        """
+        if not np.all(np.isfinite(theta)):
+            return theta, 'the fit is not finite', float('nan')
+        if self.mass_matrices is None:
+            return theta, '', float('nan')
+        smallest = _smallest_eigenvalue(self.mass_matrices(theta))
+        if smallest > 0.0:
+            return theta, '', smallest
+        where = self.regressor.slices().get('inertia')
+        if where is not None and np.isfinite(lam):   # keep the nominal inertia, refit the rest
+            lo, hi = lower.copy(), upper.copy()
+            lo[where] = hi[where] = 0.0
+            parts = [self._scaled(b, weights, scales) for b in self.blocks]
+            a = sum(p[0] for p in parts)
+            g = sum(p[1] for p in parts)
+            theta = _bounded_solve(a, g, lam, lo / scales, hi / scales) * scales
+            smallest = _smallest_eigenvalue(self.mass_matrices(theta))
+            if smallest > 0.0:
+                return theta, '', smallest
+        return theta, (f'M(q) of the model is not positive definite at every checked '
+                       f'configuration within the joint limits (smallest eigenvalue '
+                       f'{smallest:.3g}): check the URDF inertials'), smallest
+
+    def _report(self, total: _Block, theta: np.ndarray, weights: np.ndarray,
+                scales: np.ndarray, lam: float, lower: np.ndarray, upper: np.ndarray,
+                refused: str, min_eig: float) -> FitReport:
+        a, _, _ = self._scaled(total, weights, scales)
+        values = np.maximum(np.linalg.eigvalsh(0.5 * (a + a.T)), 0.0)
+        condition = float(values[-1] / values[0]) if values[0] > 0.0 else float('inf')
+        if np.isfinite(lam):
+            resolution = np.diag(np.linalg.solve(a + lam * np.eye(self.size), a)).copy()
+        else:
+            resolution = np.zeros(self.size)
+        names = self.regressor.parameter_names()
+        tolerance = 1e-9 * np.maximum(np.abs(lower), 1.0)
+        bound = (np.abs(theta - lower) <= tolerance) | (np.abs(theta - upper) <= tolerance)
+        return FitReport(
+            names=names, theta=theta.copy(), rms_before=np.sqrt(total.square / total.count),
+            rms_after=np.sqrt(self._residual_var(total, theta)),
+            excited=resolution > EXCITED, resolution=resolution, prior_weight=lam,
+            condition=condition, effective_parameters=float(resolution.sum()),
+            at_bound=[names[i] for i in np.flatnonzero(bound)], samples=total.count,
+            blocks=len(self.blocks), refused=refused, min_mass_eigenvalue=min_eig)
+
+
+def _bounded_solve(a: np.ndarray, g: np.ndarray, lam: float, lower: np.ndarray,
+                   upper: np.ndarray) -> np.ndarray:
+    """Minimise phi^T (A + lam I) phi - 2 g^T phi within bounds (active set: bound ones held)."""
+    size = g.shape[0]
+    matrix = a + lam * np.eye(size)
+    phi = np.zeros(size)
+    fixed = np.zeros(size, dtype=bool)
+    for _ in range(size + 1):
+        free = ~fixed
+        rhs = g[free] - matrix[np.ix_(free, fixed)] @ phi[fixed]
+        phi[free] = np.linalg.solve(matrix[np.ix_(free, free)], rhs) if free.any() else 0.0
+        below = free & (phi < lower)
+        above = free & (phi > upper)
+        if not (below.any() or above.any()):
+            # Release a held parameter whose gradient pulls it back inside (one at a time).
+            gradient = matrix @ phi - g
+            release = fixed & (((phi <= lower) & (gradient < 0.0))
+                               | ((phi >= upper) & (gradient > 0.0)))
+            if not release.any():
+                break
+            fixed[np.flatnonzero(release)[0]] = False
+            continue
+        phi[below] = lower[below]
+        phi[above] = upper[above]
+        fixed |= below | above
+    return phi
+
+
+def _smallest_eigenvalue(matrices: np.ndarray) -> float:
+    """Smallest eigenvalue of a stack of symmetric matrices (-inf if any is not finite)."""
+    if not np.all(np.isfinite(matrices)):
+        return float('-inf')
+    return float(np.min(np.linalg.eigvalsh(0.5 * (matrices + np.swapaxes(matrices, -1, -2)))))
+
+
+def check_configurations(model: RobotModel, count: int = CHECK_CONFIGURATIONS,
+                         seed: int = 0) -> np.ndarray:
+    """Return `count` joint configurations spread within the joint limits ([-pi, pi] if none)."""
+    lower = np.where(np.isfinite(model.lower) & (model.upper > model.lower), model.lower, -np.pi)
+    upper = np.where(np.isfinite(model.upper) & (model.upper > model.lower), model.upper, np.pi)
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(lower, upper, (count, model.n))
+    q[0] = np.clip(0.0, lower, upper)
+    return q

@@ -6,7 +6,11 @@ import math
 
 import numpy as np
 
-from ssarm_force_estimator.estimation.calibration import LeastSquares, Regressor
+from ssarm_force_estimator.estimation.calibration import (
+    CalibrationFit,
+    Regressor,
+    check_configurations,
+)
 from ssarm_force_estimator.estimation.compensation import ResidualPipeline, Signals
 from ssarm_force_estimator.estimation.config import EstimatorConfig
 from ssarm_force_estimator.estimation.estimate import Estimate
@@ -62,9 +66,17 @@ class Estimator:
         self.p = self.regressor.size if self.regressor is not None else 0
         self.pipeline = ResidualPipeline(model, self.form, config.compensation, self.m_bar,
                                          config.cutoff, self.regressor, config.filter_order)
-        self.fit = LeastSquares(self.p, config.calibration_ridge)
+        self.fit = CalibrationFit(self.regressor, n, config.calibration_ridge,
+                                  self._check_mass_matrices if self.p else None)
+        self.calibration_message = ''   # why the last fit was refused ('' if it was not)
         self.calibrating = config.calibrating
         self.reset()
+
+    def _check_mass_matrices(self, theta: np.ndarray) -> np.ndarray:
+        """Return the residual's calibrated M(q) for theta at configurations within the limits."""
+        if getattr(self, '_check_frames', None) is None:
+            self._check_frames = self.model.joint_frames(check_configurations(self.model))
+        return self.pipeline._mass(self._check_frames, 0, theta)
 
     # --- public API -------------------------------------------------------------------------
 
@@ -272,8 +284,14 @@ class Estimator:
     def _finish(self, fit: bool) -> None:
         """End a tare/calibration window: fit theta (if asked), then tare on the same samples."""
         if fit:
-            self.theta = self.fit.solve()
-            self.calibrated = True
+            theta = self.fit.solve()
+            report = self.fit.report
+            if theta is None:   # refused: keep the last good model (and say why)
+                self.calibration_message = f'calibration refused: {report.refused}'
+            else:
+                self.theta = theta
+                self.calibrated = True
+                self.calibration_message = ''
         if self._count:
             self.r_tare = (self._sum_r + self._sum_y @ self.theta) / self._count
         self._window = None

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ssarm_force_estimator.estimation.calibration import LeastSquares, Regressor
+from ssarm_force_estimator.estimation.calibration import CalibrationFit, Regressor
 
 
 def test_gravity_regressor_reproduces_nominal_gravity(nominal, synth):
@@ -29,7 +29,7 @@ def test_fit_recovers_mass_error_and_friction(nominal, synth):
     qd = rng.uniform(-1.0, 1.0, (3000, 4))
     residual = (true.gravity_torques(q) - nominal.gravity_torques(q) + 0.7 * qd
                 + 0.4 * np.tanh(qd / 0.01) + 0.1)
-    fit = LeastSquares(reg.size, 1e-8)
+    fit = CalibrationFit(reg, 4, 1e-8)
     fit.add(reg(q, qd), residual)
     theta = fit.solve()
     assert np.allclose(reg(q, qd) @ theta, residual, atol=1e-5)

@@ -1,0 +1,111 @@
+"""Calibration on arms beyond the SS-arm: no calibration vs a 1 s start-up vs a free-motion bag.
+
+Usage: .venv/bin/python benchmarks/calibration_arms.py [--arms kuka_iiwa,franka_panda,xarm6]
+       [--free 30] [--test 20] [--seed 1]
+
+Each arm (benchmarks/arm_sim.py: PyBullet, any URDF chain) is simulated with 10 % mass and
+inertia error (alternating sign), 1 cm COM shifts, link-side viscous + Coulomb friction, torque
+sensor offsets and noise, velocity noise and ssarm_sim's sample timing. A SEPARATE free-motion
+run (another reference) is the calibration data; the test run has a scripted tip force (zero for
+the first 2 s, then up to ~12 N). The default estimator (kalman) is scored on the test run,
+100 RMSE / max |F| and max error, after `--skip` s, with:
+- none:       calibration off (nominal URDF, start-up tare);
+- startup 1s: calibration: startup over the test run's first 1.0 s (no force then);
+- calibrated: the free run with `calibrating` on first (what ssarm_calibrate fits);
+- calib. fixed noise: the same without the learned noise levels (learn_* off).
+Goals (issue 11): calibrated <= 4 % on each arm, start-up never worse than none, no non-finite.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+import sys
+import time
+import warnings
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from arm_sim import ARMS, ArmError, ArmSimulator, pybullet_urdf, scripted_force
+
+from ssarm_force_estimator.estimation import EstimatorConfig, make_estimator
+
+CONDITIONS = ('none', 'startup 1s', 'calibrated', 'calib. fixed noise')
+
+
+def score(estimate: np.ndarray, truth: np.ndarray, t: np.ndarray, skip: float
+          ) -> tuple[float, float, int]:
+    """Return (100 RMSE / max |F|, max |error| N, non-finite count) after `skip` s."""
+    bad = int((~np.isfinite(estimate[:, :3])).any(axis=1).sum())
+    rows = (t >= t[0] + skip) & np.isfinite(estimate[:, :3]).all(axis=1)
+    if not rows.any():
+        return float('inf'), float('inf'), bad
+    error = np.linalg.norm(estimate[rows, :3] - truth[rows, :3], axis=1)
+    peak = float(np.max(np.linalg.norm(truth[rows, :3], axis=1)))
+    return 100.0 * float(np.sqrt(np.mean(error ** 2))) / peak, float(error.max()), bad
+
+
+def run_condition(model, condition: str, free, test) -> np.ndarray:
+    """Return the estimates of the test run under one condition."""
+    changes = {'urdf': '', 'base_link': model.base_link, 'tip_link': model.tip_link}
+    if condition == 'none':
+        changes['calibration'] = 'off'
+    elif condition == 'startup 1s':
+        changes.update(calibration='startup', calibration_duration=1.0)
+    elif condition == 'calib. fixed noise':
+        changes.update(learn_velocity_noise=False)
+        if 'learn_disturbance_noise' in EstimatorConfig.parameter_names():
+            changes['learn_disturbance_noise'] = False
+    config = EstimatorConfig().replace(**changes)
+    estimator = make_estimator(model, config)
+    if condition.startswith('calib'):
+        estimator.set_calibrating(True)
+        estimator.update_batch(free.t, free.q, free.qd, free.effort)
+        estimator.set_calibrating(False)
+    return estimator.update_batch(test.t + 1000.0, test.q, test.qd, test.effort)
+
+
+def main(args: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--arms', default=','.join(ARMS))
+    parser.add_argument('--free', type=float, default=30.0, help='s of free motion')
+    parser.add_argument('--test', type=float, default=20.0, help='s of the test run')
+    parser.add_argument('--seed', type=int, default=1)
+    parser.add_argument('--skip', type=float, default=1.0)
+    ns = parser.parse_args(args)
+    warnings.simplefilter('ignore', UserWarning)
+    rows = []
+    for name in ns.arms.split(','):
+        relative, base, tip = ARMS[name]
+        started = time.perf_counter()
+        sim = ArmSimulator(pybullet_urdf(relative), base, tip, ArmError(seed=ns.seed))
+        free = sim.run(ns.free, seed=ns.seed + 10)
+        steps = round(ns.test / sim.dt)
+        force = scripted_force(np.arange(1, steps + 1) * sim.dt, ns.seed + 20)
+        test = sim.run(ns.test, seed=ns.seed + 30, force=force)
+        sim.close()
+        simulated = time.perf_counter() - started
+        results = {}
+        for condition in CONDITIONS:
+            estimate = run_condition(sim.nominal, condition, free, test)
+            results[condition] = score(estimate, test.wrench, test.t, ns.skip)
+        rows.append((name, sim.nominal.n, results, simulated))
+        print(f'{name}: simulated {ns.free:g} + {ns.test:g} s in {simulated:.1f} s',
+              file=sys.stderr)
+    header = f'{"arm":<14}{"n":>3} | ' + ' | '.join(f'{c:>22}' for c in CONDITIONS)
+    print('\n100 RMSE / max|F| [%], max error [N] (non-finite estimates)')
+    print(header)
+    print('-' * len(header))
+    for name, n, results, _ in rows:
+        cells = []
+        for condition in CONDITIONS:
+            pct, worst, bad = results[condition]
+            cells.append(f'{pct:7.2f} % {worst:6.2f} N ({bad})'.rjust(22))
+        print(f'{name:<14}{n:>3} | ' + ' | '.join(cells))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

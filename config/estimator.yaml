@@ -45,7 +45,12 @@ ssarm_estimator:
     max_gap: 0.1                 # s: a larger stamp step restarts the filters
 
     # --- node -------------------------------------------------------------------------------
-    urdf: ''                     # empty: the package's config/ssarm3.urdf
+    # The arm (docs/ros.md): the urdf file if set, else robot_description (URDF XML), else the
+    # /robot_description topic (latched, as robot_state_publisher publishes it) waited for up
+    # to robot_description_timeout s, else the package's config/ssarm3.urdf with a warning.
+    urdf: ''
+    robot_description: ''
+    robot_description_timeout: 5.0
     base_link: base_link
     tip_link: tool0
     frame: base                  # base (base_link) | tool (tip link)

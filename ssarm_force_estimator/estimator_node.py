@@ -23,9 +23,11 @@ from ssarm_force_estimator.cdr import JointStateDecoder, MessageError, WrenchEnc
 from ssarm_force_estimator.estimation import EstimatorConfig, make_estimator
 from ssarm_force_estimator.estimation.config import NODE_NAME
 from ssarm_force_estimator.estimation.factory import warm_up
-from ssarm_force_estimator.model import RobotModel, UrdfError
+from ssarm_force_estimator.model import RobotModel
+from ssarm_force_estimator.node_description import PARAMETERS as DESCRIPTION_PARAMETERS
+from ssarm_force_estimator.node_description import TOPIC as DESCRIPTION_TOPIC
+from ssarm_force_estimator.node_description import RobotDescription
 from ssarm_force_estimator.node_runtime import run_node
-from ssarm_force_estimator.resources import default_urdf_path
 
 DESCRIPTIONS = {
     'method': 'kalman | sise | momentum_observer | paper (docs/estimator.md)',
@@ -53,7 +55,8 @@ DESCRIPTIONS = {
     'stribeck_velocity': 'Stribeck velocity of the calibration regressor, rad/s',
     'calibrating': 'true while the tool is known to be free: the model residual is learned',
     'max_gap': 'a stamp step above this restarts the filters (s)',
-    'urdf': 'URDF file of the arm (empty: the package SS-arm III)',
+    'urdf': 'URDF file of the arm (empty: robot_description, docs/ros.md)',
+    **{name: text for name, (_, text) in DESCRIPTION_PARAMETERS.items()},
     'base_link': 'first link of the chain; the base frame',
     'tip_link': 'tool link: the wrench acts at its origin',
     'frame': 'frame of /estimated_wrench: base (base_link) | tool (tip link)',
@@ -61,7 +64,7 @@ DESCRIPTIONS = {
     'input_topic': 'JointState input topic',
     'output_topic': 'WrenchStamped output topic',
 }
-READ_ONLY = ('reliable', 'input_topic', 'output_topic')
+READ_ONLY = ('reliable', 'input_topic', 'output_topic', *DESCRIPTION_PARAMETERS)
 RANGES = {'cutoff': (0.01, 1000.0), 'singular_threshold': (1e-6, 10.0),
           'tare_duration': (0.0, 60.0), 'calibration_duration': (0.0, 3600.0),
           'max_gap': (1e-4, 3600.0)}
@@ -111,15 +114,6 @@ def _descriptor(name: str, value: Any) -> ParameterDescriptor:
     return descriptor
 
 
-def load_model(config: EstimatorConfig) -> RobotModel:
-    """Build the chain's model from the config's URDF and links (raise ValueError with why)."""
-    path = config.urdf or str(default_urdf_path())
-    try:
-        return RobotModel.from_urdf(path, config.base_link, config.tip_link)
-    except UrdfError as exc:
-        raise ValueError(str(exc)) from exc
-
-
 class EstimatorNode(Node):
     """Thin wrapper around the estimation core: parameters, mapping, QoS, health, tare."""
 
@@ -133,9 +127,9 @@ class EstimatorNode(Node):
             else:
                 self.declare_parameter(key, value, _descriptor(key, value))
         self.config = EstimatorConfig.from_dict(self._values())   # raises with the reason
-        self.model = load_model(self.config)
-        self.estimator = make_estimator(self.model, self.config)
-        warm_up(self.model, self.config)   # compiled kernels ready before the first sample
+        # None until the arm is known (docs/ros.md): set by _use_model, from RobotDescription.
+        self.model: RobotModel | None = None
+        self.estimator: Any = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._warned: dict[str, float] = {}
         self._index_cache: dict[tuple[str, ...], np.ndarray | str | None] = {}
@@ -161,11 +155,20 @@ class EstimatorNode(Node):
         self._frame_id = (self.config.base_link if self.config.frame == 'base'
                           else self.config.tip_link)
         self._encoder = WrenchEncoder(self._frame_id)
+        self._description = RobotDescription(self, self.config.urdf, self.config.base_link,
+                                              self.config.tip_link, self._use_model)
+
+    def _use_model(self, model: RobotModel, source: str) -> None:
+        """Run on this arm from now on (ValueError if the parameters do not fit it)."""
+        estimator = make_estimator(model, self.config)
+        warm_up(model, self.config)   # compiled kernels ready before the first sample
+        self.model, self.estimator = model, estimator
+        self._index_cache.clear()
         self.get_logger().info(
-            f'{self.config.method} estimator on {self.model.n} joints '
-            f'{list(self.model.joint_names)} ({self.config.base_link} -> '
-            f'{self.config.tip_link}); {self.config.input_topic} -> {self.config.output_topic} '
-            f'in {self._frame_id}')
+            f'{self.config.method} estimator on {model.n} joints '
+            f'{list(model.joint_names)} ({self.config.base_link} -> '
+            f'{self.config.tip_link}, from {source}); {self.config.input_topic} -> '
+            f'{self.config.output_topic} in {self._frame_id}')
 
     # --- parameters -------------------------------------------------------------------------
 
@@ -184,11 +187,15 @@ class EstimatorNode(Node):
         try:
             config = EstimatorConfig.from_dict(self._values(parameters))
             model = self.model
-            if (config.urdf, config.base_link, config.tip_link) != (
-                    self.config.urdf, self.config.base_link, self.config.tip_link):
-                model = load_model(config)
+            links = (config.urdf, config.base_link, config.tip_link)
             changed = {p.name for p in parameters}
-            if changed == {'calibrating'}:
+            if self.estimator is None:   # still waiting for the arm: remember what to build
+                self._description.set_links(*links)
+            elif links != (self.config.urdf, self.config.base_link, self.config.tip_link):
+                model = self._description.rebuild(*links)
+            if self.estimator is None:
+                pass
+            elif changed == {'calibrating'}:
                 self.estimator.set_calibrating(config.calibrating)
             else:
                 estimator = make_estimator(model, config)
@@ -203,6 +210,7 @@ class EstimatorNode(Node):
                     estimator.reset()
                 self.model, self.estimator = model, estimator
                 self._index_cache.clear()
+                self._description.set_links(*links)
             self.config = config
             self._frame_id = config.base_link if config.frame == 'base' else config.tip_link
             self._encoder = WrenchEncoder(self._frame_id)
@@ -250,6 +258,9 @@ class EstimatorNode(Node):
             sec, nanosec, names, position, velocity, effort = self._decoder.decode(raw)
         except MessageError as exc:
             return self._skip('format', f'JointState not decoded ({exc}): sample skipped')
+        if self.estimator is None:
+            return self._skip('model', f'no arm model yet (waiting for {DESCRIPTION_TOPIC}): '
+                              'JointState skipped')
         index = self._indices(names)
         if isinstance(index, str):
             return self._skip('names', index)
@@ -314,6 +325,10 @@ class EstimatorNode(Node):
 
     def _on_tare(self, request: Trigger.Request, response: Trigger.Response
                  ) -> Trigger.Response:
+        if self.estimator is None:
+            response.success = False
+            response.message = f'no arm model yet (waiting for {DESCRIPTION_TOPIC})'
+            return response
         self.estimator.tare()
         response.success = True
         duration = self.config.tare_duration

@@ -45,9 +45,10 @@ from ssarm_force_estimator.cdr import (
     WrenchEncoder,
 )
 from ssarm_force_estimator.model import RobotModel
+from ssarm_force_estimator.node_description import TOPIC as DESCRIPTION_TOPIC
+from ssarm_force_estimator.node_description import RobotDescription
 from ssarm_force_estimator.node_runtime import run_node
-from ssarm_force_estimator.resources import default_urdf_path
-from ssarm_impedance.config import PARAMS, ImpedanceConfig
+from ssarm_impedance.config import PARAMS, ImpedanceConfig, validate
 from ssarm_impedance.controller import NORMAL, ImpedanceController, Phase
 
 QUEUE_DEPTH = 100   # samples (0.1 s at 1 kHz) queued per input while a callback runs
@@ -80,9 +81,12 @@ class ImpedanceNode(Node):
             self.declare_parameter(name, default, descriptor)
         values = {name: self.get_parameter(name).value for name in PARAMS}
         config = ImpedanceConfig.from_params(values)  # raises ValueError on bad types
-        urdf = config.urdf_path or str(default_urdf_path())
-        self.model = RobotModel.from_urdf(urdf, config.base_link, config.tip_link)
-        self.controller = ImpedanceController(self.model, config)  # raises on invalid values
+        reasons = validate(config)   # what needs no arm now; the rest once the arm is known
+        if reasons:
+            raise ValueError('; '.join(reasons))
+        # None until the arm is known (urdf_path, robot_description: docs/ros.md): _use_model.
+        self.model: RobotModel | None = None
+        self.controller: ImpedanceController | None = None
         self.config = config
         self._warned: dict[str, float] = {}
         self._index_cache: tuple[tuple[str, ...], np.ndarray | None] = ((), None)
@@ -100,7 +104,6 @@ class ImpedanceNode(Node):
         self.desired_pub = self.create_publisher(WrenchStamped, '~/desired_wrench', 10)
         self.command_pub = self.create_publisher(JointState, '/joint_commands', QUEUE_DEPTH)
         # Raw subscriptions and publications: CDR bytes decoded and encoded by cdr.py.
-        self._command_encoder = JointStateEncoder(tuple(self.model.joint_names), fields=1)
         self._desired_encoder = WrenchEncoder(config.base_link)
         self._desired = np.zeros(6)
         self._joint_decoder = JointStateDecoder()
@@ -122,13 +125,26 @@ class ImpedanceNode(Node):
             self._tare_client = self.create_client(Trigger, config.tare_service)
         self.tares_requested = 0
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self._publish_state()
+        self._description = RobotDescription(self, config.urdf_path, config.base_link,
+                                              config.tip_link, self._use_model)
         self.get_logger().info(
             f'feedback={config.feedback} mode={config.mode} F_d={config.desired_force} N, '
             f'admittance M={config.admittance_mass} B={config.admittance_damping} '
             f'K={config.admittance_stiffness} Ki={config.admittance_integral_gain} '
             f'(damping ratio {config.effective_damping_ratio():.2f} against '
             f'{config.table_stiffness:g} N/m)')
+
+    def _use_model(self, model: RobotModel, source: str) -> None:
+        """Control this arm from now on (ValueError if the parameters do not fit it)."""
+        controller = ImpedanceController(model, self.config)  # raises on invalid values
+        self.model, self.controller = model, controller
+        self._command_encoder = JointStateEncoder(tuple(model.joint_names), fields=1)
+        self._index_cache = ((), None)
+        self._pending = None
+        self._last_phase = None
+        self._publish_state()
+        self.get_logger().info(f'controlling {model.n} joints {list(model.joint_names)} '
+                               f'(from {source})')
 
     # --- helpers ----------------------------------------------------------------------------
 
@@ -161,6 +177,10 @@ class ImpedanceNode(Node):
             sec, nanosec, names, position, _, _ = self._joint_decoder.decode(raw)
         except MessageError as error:
             self._warn('format', f'JointState not decoded ({error}): holding the last command')
+            return
+        if self.controller is None:
+            self._warn('model', f'no arm model yet (waiting for {DESCRIPTION_TOPIC}): '
+                       'JointState not answered')
             return
         stamp_msg = (sec, nanosec)
         stamp = sec + 1e-9 * nanosec
@@ -273,6 +293,10 @@ class ImpedanceNode(Node):
             self._send(stamp_msg, self.controller.q_cmd, self.controller.force_reference)
 
     def _on_start(self, _request, response):
+        if self.controller is None:
+            response.success = False
+            response.message = f'no arm model yet (waiting for {DESCRIPTION_TOPIC})'
+            return response
         response.success = self.controller.start()
         response.message = 'started' if response.success else \
             f'task running (phase {self.controller.phase.value})'
@@ -291,7 +315,10 @@ class ImpedanceNode(Node):
             return SetParametersResult(successful=True)
         try:
             config = ImpedanceConfig.from_params(changes, base=self.config)
-            self.controller.reconfigure(config)
+            if self.controller is not None:
+                self.controller.reconfigure(config)
+            elif validate(config):   # the rest is checked when the arm is known
+                raise ValueError('; '.join(validate(config)))
         except ValueError as error:
             return SetParametersResult(successful=False, reason=str(error))
         self.config = config

@@ -20,6 +20,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from ssarm_force_estimator.cdr import (
@@ -29,6 +30,8 @@ from ssarm_force_estimator.cdr import (
     WrenchEncoder,
     encode_clock,
 )
+from ssarm_force_estimator.node_description import QOS as DESCRIPTION_QOS
+from ssarm_force_estimator.node_description import TOPIC as DESCRIPTION_TOPIC
 from ssarm_force_estimator.node_runtime import run_node
 from ssarm_sim.config import DESCRIPTIONS, SimConfig
 from ssarm_sim.scenario import ScenarioError, load_scenario
@@ -134,6 +137,10 @@ class SimNode(Node):
         self._command_sub = self.create_subscription(JointState, '/joint_commands',
                                                      self._on_command, command_qos, raw=True)
         self.create_service(Trigger, '~/reset', self._on_reset)
+        # The nominal URDF, latched as robot_state_publisher does: the other nodes' arm.
+        self._description_pub = self.create_publisher(String, DESCRIPTION_TOPIC,
+                                                      DESCRIPTION_QOS)
+        self._publish_description()
         self._qos_depth = int(values['qos_depth'])
         self._joint_encoder = JointStateEncoder(tuple(self.sim.joint_names))
         self._wrench_encoder = WrenchEncoder(str(values['frame_id']))   # read-only
@@ -376,12 +383,16 @@ class SimNode(Node):
             if self._due_steps() > 0:
                 self._advance()  # answer received: take the next step right away
 
+    def _publish_description(self) -> None:
+        self._description_pub.publish(String(data=self.sim.nominal_urdf_path.read_text()))
+
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         try:
             if self._pending != self.sim.config:
                 replacement = Simulator(self._pending)
                 self.sim.close()
                 self.sim = replacement
+                self._publish_description()
             else:
                 self.sim.reset()
         except (ValueError, ScenarioError, RuntimeError) as error:

@@ -52,6 +52,8 @@ class EstimatorConfig:
     max_gap: float = 0.1
     # Node-level settings (same flat namespace as the ROS parameters).
     urdf: str = ''
+    robot_description: str = ''            # URDF XML; the arm's source order: docs/ros.md
+    robot_description_timeout: float = 5.0  # s waited for /robot_description (0: none)
     base_link: str = 'base_link'
     tip_link: str = 'tool0'
     frame: str = 'base'
@@ -80,7 +82,8 @@ class EstimatorConfig:
                 raise ValueError(f'{name} must be a positive finite number, got {value}')
         if self.filter_order not in (1, 2):
             raise ValueError(f'filter_order must be 1 or 2, got {self.filter_order}')
-        for name in ('tare_duration', 'calibration_duration', 'calibration_ridge'):
+        for name in ('tare_duration', 'calibration_duration', 'calibration_ridge',
+                     'robot_description_timeout'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f'{name} must be a non-negative finite number, got {value}')

@@ -144,13 +144,25 @@ def _joint(element: ET.Element) -> Joint:
 def parse_urdf(source: str | Path) -> Urdf:
     """Parse a URDF from a file path, or from XML text when `source` starts with '<'."""
     text = str(source)
+    if text.lstrip().startswith('<'):
+        return parse_urdf_text(text)
     try:
-        if text.lstrip().startswith('<'):
-            root = ET.fromstring(text)
-        else:
-            root = ET.parse(text).getroot()
+        root = ET.parse(text).getroot()
     except (OSError, ET.ParseError) as exc:
         raise UrdfError(f'cannot read URDF {text[:80]!r}: {exc}') from exc
+    return _from_root(root)
+
+
+def parse_urdf_text(text: str) -> Urdf:
+    """Parse a URDF from its XML text (a robot_description string), never from a file."""
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError as exc:
+        raise UrdfError(f'not a URDF: XML error {exc}') from exc
+    return _from_root(root)
+
+
+def _from_root(root: ET.Element) -> Urdf:
     if root.tag != 'robot':
         raise UrdfError(f'not a URDF: root element is <{root.tag}>, expected <robot>')
     links = {link.get('name', ''): _inertial(link) for link in root.findall('link')}

@@ -22,6 +22,7 @@ from ssarm_force_estimator.resources import default_urdf_path
 
 RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 JOINTS = ['joint_1', 'joint_2', 'joint_3', 'joint_4']
+URDF = Parameter('urdf', value=str(default_urdf_path()))   # else it waits for /robot_description
 
 
 def _spin_until(executor, condition, timeout=5.0):
@@ -39,8 +40,9 @@ def _spin_until(executor, condition, timeout=5.0):
 ])
 def test_bad_parameters_rejected_on_start_and_on_set(ros_context, name, value, reason):
     with pytest.raises(ValueError, match=reason):
-        EstimatorNode(context=ros_context, parameter_overrides=[Parameter(name, value=value)])
-    node = EstimatorNode(context=ros_context)
+        EstimatorNode(context=ros_context,
+                      parameter_overrides=[URDF, Parameter(name, value=value)])
+    node = EstimatorNode(context=ros_context, parameter_overrides=[URDF])
     try:
         result = node.set_parameters([Parameter(name, value=value)])[0]
         assert not result.successful and reason.split("'")[0] in result.reason
@@ -64,7 +66,7 @@ def test_latency_histogram_percentiles():
 
 
 def test_joint_names_mapping(ros_context):
-    node = EstimatorNode(context=ros_context)
+    node = EstimatorNode(context=ros_context, parameter_overrides=[URDF])
     try:
         assert node._indices(tuple(JOINTS)) is None           # chain order: used as it is
         reordered = ('joint_4', 'joint_2', 'joint_1', 'joint_3', 'gripper')
@@ -79,7 +81,7 @@ class _Harness:
     """A publisher of scripted JointStates and a recorder of the estimator's outputs."""
 
     def __init__(self, context, overrides):
-        self.estimator = EstimatorNode(context=context, parameter_overrides=overrides)
+        self.estimator = EstimatorNode(context=context, parameter_overrides=[URDF, *overrides])
         self.node = Node('harness', context=context)
         self.pub = self.node.create_publisher(JointState, '/joint_states', RELIABLE)
         self.out: list[WrenchStamped] = []

@@ -81,6 +81,8 @@ def start(ros_context):
             executor.add_node(node)
         created.append((executor, [*nodes, probe]))
         impedance_node, sim = nodes[-2:]
+        # The arm comes from the simulator's /robot_description.
+        spin_until(executor, lambda: impedance_node.controller is not None)
         return executor, impedance_node, sim, probe
 
     yield make

@@ -12,10 +12,10 @@ from ssarm_force_estimator.estimation.calibration import (
     check_configurations,
 )
 from ssarm_force_estimator.estimation.compensation import ResidualPipeline, Signals
-from ssarm_force_estimator.estimation.config import EstimatorConfig
+from ssarm_force_estimator.estimation.config import EstimatorConfig, component_indices
 from ssarm_force_estimator.estimation.estimate import Estimate
 from ssarm_force_estimator.estimation.filters import lowpass_alpha, lowpass_noise_factor
-from ssarm_force_estimator.estimation.projection import COMPONENT_INDICES, dls
+from ssarm_force_estimator.estimation.projection import dls
 from ssarm_force_estimator.model import RobotModel
 
 
@@ -44,12 +44,12 @@ class Estimator:
         self.config = config
         n = model.n
         self.n = n
-        self.indices = COMPONENT_INDICES[config.components]
+        self.indices = component_indices(config.components)
         self.m = len(self.indices)
         if self.m > n:
-            raise ValueError(f'components={config.components!r} needs {self.m} joints, the chain '
-                             f'has {n}: at most n wrench components are observable from n '
-                             f'joint torques')
+            raise ValueError(f'components={list(config.components)} needs {self.m} joints, '
+                             f'the chain has {n}: at most n wrench components are observable '
+                             f'from n joint torques')
         if config.m_bar:
             self.m_bar = joint_vector(config.m_bar, n, 'm_bar')
         else:

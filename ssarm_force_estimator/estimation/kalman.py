@@ -21,6 +21,7 @@ from ssarm_force_estimator.estimation.estimator import Estimator, joint_vector
 from ssarm_force_estimator.estimation.kernels import (
     acceleration_dynamics_kalman,
     dynamics_kalman,
+    joint_torque_variance,
 )
 from ssarm_force_estimator.estimation.noise import NoiseStatistics
 from ssarm_force_estimator.estimation.projection import damping, input_matrix
@@ -45,6 +46,8 @@ class KalmanEstimator(Estimator):
         self.velocity_variance = joint_vector(config.velocity_variance, self.n,
                                               'velocity_variance')
         self.noise_learned = False
+        self.stiction_variance = self._stiction(None)
+        self._qd_run = np.zeros((0, self.n))
 
     def _method_restart(self) -> None:
         self._started = False
@@ -67,6 +70,37 @@ class KalmanEstimator(Estimator):
                 self.velocity_variance = learned
                 self.noise_learned = True
         super()._finish(fit)
+        if fit:
+            self.stiction_variance = self._stiction(self.theta)
+
+    def _stiction(self, theta: np.ndarray | None) -> np.ndarray:
+        """Variance of a stuck joint's friction torque (n,): uniform within +- its band.
+
+        The band is `stiction_torque` if given, else the calibrated Coulomb + Stribeck
+        coefficients (zero before a calibration, or without those terms).
+        """
+        config = self.config
+        if not config.stiction_uncertainty:
+            return np.zeros(self.n)
+        if config.stiction_torque:
+            band = joint_vector(config.stiction_torque, self.n, 'stiction_torque')
+        elif theta is None or self.regressor is None:
+            return np.zeros(self.n)
+        else:
+            terms = self.regressor.correction_terms(theta)
+            band = np.abs(terms[5]) + np.abs(terms[6])
+        return band * band / 3.0
+
+    def _method_flags(self) -> tuple[str, ...]:
+        """'poorly_determined' while the force's std (sqrt of the covariance trace) is large."""
+        if self._started and np.trace(self._last_cov) > self.config.uncertain_force_std ** 2:
+            return ('poorly_determined',)
+        return ()
+
+    def _run(self, stamps: np.ndarray, dt: np.ndarray, q: np.ndarray, qd: np.ndarray,
+             tau: np.ndarray) -> np.ndarray:
+        self._qd_run = qd
+        return super()._run(stamps, dt, q, qd, tau)
 
     def _start(self, g0: np.ndarray, rho0: np.ndarray) -> np.ndarray:
         """Start the filter from one low-passed sample (DLS force, measured velocity): F."""
@@ -90,11 +124,13 @@ class KalmanEstimator(Estimator):
         if not self._started:   # from the low-passed residual: one raw sample is too noisy
             out[0] = self._start(g_all[0], rho[0])
             k0 = 1
+        variance = joint_torque_variance(
+            np.ascontiguousarray(self._qd_run[start + k0:stop], dtype=float),
+            self.torque_variance, self.stiction_variance, self.config.stribeck_velocity)
         forces, self._delta, self._force, self._p = dynamics_kalman(
             np.ascontiguousarray(sig.mass[start + k0:stop]), np.ascontiguousarray(g_all[k0:]),
             np.ascontiguousarray(unfiltered[k0:]), np.ascontiguousarray(sig.dt[start + k0:stop]),
-            self.torque_variance, self.velocity_variance, self._q_f, self._delta, self._force,
-            self._p)
+            variance, self.velocity_variance, self._q_f, self._delta, self._force, self._p)
         out[k0:] = forces
         self._last_cov = self._p[self.n:, self.n:]
         return out, singular
@@ -118,6 +154,7 @@ class KalmanEstimator(Estimator):
                 np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(qd, dtype=float),
                 np.ascontiguousarray(tau, dtype=float), dt, *arguments, self.r_tare,
                 self._indices_array, self.torque_variance, self.velocity_variance, self._q_f,
-                self._delta, self._force, self._p, self.config.singular_threshold)
+                self._delta, self._force, self._p, self.config.singular_threshold,
+                self.stiction_variance, self.config.stribeck_velocity)
         self._last_cov = self._p[self.n:, self.n:]
         return wrench, singular, last_raw

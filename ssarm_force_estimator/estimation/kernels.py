@@ -192,6 +192,26 @@ def filter_mass(rotations: np.ndarray, origins: np.ndarray, axes: np.ndarray,
 
 
 @numba.njit(cache=True)
+def joint_torque_variance(qd: np.ndarray, variance: np.ndarray, stiction: np.ndarray,
+                          stribeck_velocity: float) -> np.ndarray:
+    """Return the kalman's white joint-torque variance per sample (N, n) at the velocities qd.
+
+    variance (n,): the unexplained torque in motion; stiction (n,): the variance of the
+    friction torque of a stuck joint, (Coulomb + Stribeck)^2 / 3 (uniform within the stiction
+    band); it fades as exp(-(qd / stribeck_velocity)^2) once the joint slides.
+    """
+    count, n = qd.shape
+    out = np.empty((count, n))
+    for k in range(count):
+        for i in range(n):
+            out[k, i] = variance[i]
+            if stiction[i] > 0.0:
+                x = qd[k, i] / stribeck_velocity
+                out[k, i] += stiction[i] * np.exp(-x * x)
+    return out
+
+
+@numba.njit(cache=True)
 def dynamics_kalman(mass: np.ndarray, g_all: np.ndarray, rho: np.ndarray, dt: np.ndarray,
                     torque_variance: np.ndarray, velocity_variance: np.ndarray, q_f: float,
                     delta: np.ndarray, force: np.ndarray, p: np.ndarray
@@ -199,11 +219,12 @@ def dynamics_kalman(mass: np.ndarray, g_all: np.ndarray, rho: np.ndarray, dt: np
     """Run the Kalman filter of joint velocity and wrench over N samples.
 
     State [v; F] (n + m): v_k = v_{k-1} + dt M^-1 (tau - h + G F_k + w), w white joint torque
-    (var diag(torque_variance)); F_k = F_{k-1} + (var q_f I); measured qd_k = v_k + (var
-    diag(velocity_variance)). In terms of the unfiltered residual rho_k = M (qd_k - qd_{k-1})
-    / dt + h - tau (minus the tare), the innovation is qd_k - v_k^- = -delta_{k-1}
-    + dt M^-1 (rho_k - G F), with delta = v_hat - qd the filtered minus the measured velocity,
-    so neither v nor h is needed. Returns (forces (N, m), delta, force, P).
+    (var diag(torque_variance[k]) at sample k, joint_torque_variance); F_k = F_{k-1} + (var
+    q_f I); measured qd_k = v_k + (var diag(velocity_variance)). In terms of the unfiltered
+    residual rho_k = M (qd_k - qd_{k-1}) / dt + h - tau (minus the tare), the innovation is
+    qd_k - v_k^- = -delta_{k-1} + dt M^-1 (rho_k - G F), with delta = v_hat - qd the filtered
+    minus the measured velocity, so neither v nor h is needed. Returns (forces (N, m), delta,
+    force, P).
     """
     count, n, m = g_all.shape
     size = n + m
@@ -252,7 +273,7 @@ def dynamics_kalman(mass: np.ndarray, g_all: np.ndarray, rho: np.ndarray, dt: np
             for c in range(n):
                 acc = 0.0
                 for i in range(n):
-                    acc += inv[r, i] * torque_variance[i] * inv[c, i]
+                    acc += inv[r, i] * torque_variance[k, i] * inv[c, i]
                 p[r, c] += h * h * acc
         # Innovation, gain, update.
         for i in range(n):
@@ -305,13 +326,15 @@ def acceleration_dynamics_kalman(q: np.ndarray, qd: np.ndarray, tau: np.ndarray,
                                  primed: np.ndarray, r_tare: np.ndarray, indices: np.ndarray,
                                  torque_variance: np.ndarray, velocity_variance: np.ndarray,
                                  q_f: float, delta: np.ndarray, force: np.ndarray,
-                                 p: np.ndarray, threshold: float) -> tuple:
+                                 p: np.ndarray, threshold: float, stiction: np.ndarray,
+                                 stribeck_velocity: float) -> tuple:
     """Run the kalman method's steady state over N samples in one compiled call.
 
-    Fused: acceleration_residual, the tare, G = J^T S, the singularity flags, filter_mass and
-    dynamics_kalman on the unfiltered residual. Returns the wrenches (N, 6), singular flags
-    (N,), the filter's delta, force and P, and the last low-passed residual (what a tare
-    takes). Start-up, tare and calibration windows run the general (unfused) path.
+    Fused: acceleration_residual, the tare, G = J^T S, the singularity flags, filter_mass,
+    joint_torque_variance and dynamics_kalman on the unfiltered residual. Returns the
+    wrenches (N, 6), singular flags (N,), the filter's delta, force and P, and the last
+    low-passed residual (what a tare takes). Start-up, tare and calibration windows run the
+    general (unfused) path.
     """
     jac, residual, correction, _, unfiltered, frames = acceleration_residual(
         q, qd, tau, dt, alpha, chain, bodies, compensation, m_bar, correct, correction_terms,
@@ -330,7 +353,8 @@ def acceleration_dynamics_kalman(q: np.ndarray, qd: np.ndarray, tau: np.ndarray,
     singular = smallest_singular_values(g) < threshold
     mass = filter_mass(frames[0], frames[1], chain[2], chain[3], bodies, compensation, m_bar,
                        correction_terms[3])
-    forces, delta, force, p = dynamics_kalman(mass, g, unfiltered, dt, torque_variance,
+    variance = joint_torque_variance(qd, torque_variance, stiction, stribeck_velocity)
+    forces, delta, force, p = dynamics_kalman(mass, g, unfiltered, dt, variance,
                                               velocity_variance, q_f, delta, force, p)
     wrench = np.zeros((count, 6))
     for s in range(count):

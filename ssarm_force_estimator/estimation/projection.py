@@ -6,8 +6,6 @@ import numpy as np
 
 from ssarm_force_estimator.estimation import kernels
 
-COMPONENT_INDICES = {'force': (0, 1, 2), 'wrench': (0, 1, 2, 3, 4, 5)}
-
 
 def input_matrix(jacobian: np.ndarray, indices: tuple[int, ...]) -> np.ndarray:
     """Return G = J^T S (..., n, m): how the selected wrench components enter the joints."""

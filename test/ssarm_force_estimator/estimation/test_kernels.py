@@ -9,7 +9,19 @@ from ssarm_force_estimator.estimation.kernels import (
     COMPENSATIONS,
     dynamics_kalman,
     filter_mass,
+    joint_torque_variance,
 )
+
+
+def test_joint_torque_variance_adds_the_stiction_band_near_zero_speed():
+    """variance + stiction exp(-(qd / v_s)^2): the full band at rest, nothing when sliding."""
+    qd = np.array([[0.0, 0.05, -0.05, 1.0]])
+    base = np.array([0.1, 0.1, 0.1, 0.1])
+    stiction = np.array([2.0, 2.0, 0.0, 2.0])
+    out = joint_torque_variance(qd, base, stiction, 0.05)
+    assert np.allclose(out, [[2.1, 0.1 + 2.0 * np.exp(-1.0), 0.1, 0.1]])
+    assert np.array_equal(joint_torque_variance(qd, base, np.zeros(4), 0.05),
+                          np.broadcast_to(base, (1, 4)))
 
 
 def test_dynamics_kalman_equals_the_textbook_velocity_and_wrench_filter():
@@ -21,7 +33,9 @@ def test_dynamics_kalman_equals_the_textbook_velocity_and_wrench_filter():
     a = rng.normal(size=(count, n, n))
     mass = np.einsum('kij,klj->kil', a, a) * 0.1 + 0.05 * np.eye(n)
     g = rng.normal(size=(count, n, m))
-    torque_var = np.array([0.05, 0.06, 0.07, 0.08])
+    # Per-sample torque variance (a stuck joint's friction band comes and goes).
+    torque_var = np.array([0.05, 0.06, 0.07, 0.08]) * np.random.default_rng(2).uniform(
+        1.0, 3.0, size=(count, n))
     velocity_var = np.array([1e-6, 2e-6, 1e-6, 3e-6])
     q_f = 0.01
     # A true motion and wrench, and the measurements the residual is built from.
@@ -30,7 +44,7 @@ def test_dynamics_kalman_equals_the_textbook_velocity_and_wrench_filter():
     v = np.zeros((count, n))
     for k in range(1, count):
         v[k] = v[k - 1] + dt[k] * np.linalg.solve(
-            mass[k], push[k] + g[k] @ force_true[k] + rng.normal(size=n) * np.sqrt(torque_var))
+            mass[k], push[k] + g[k] @ force_true[k] + rng.normal(size=n) * np.sqrt(torque_var[k]))
     qd = v + rng.normal(size=(count, n)) * np.sqrt(velocity_var)
     rho = np.zeros((count, n))
     rho[1:] = (np.einsum('kij,kj->ki', mass[1:], qd[1:] - qd[:-1]) / dt[1:, None]
@@ -38,7 +52,7 @@ def test_dynamics_kalman_equals_the_textbook_velocity_and_wrench_filter():
     force0, p0 = np.zeros(m), np.zeros((n + m, n + m))
     p0[:n, :n] = np.diag(velocity_var)
     p0[n:, n:] = np.eye(m)
-    out, delta, force, p = dynamics_kalman(mass[1:], g[1:], rho[1:], dt[1:], torque_var,
+    out, delta, force, p = dynamics_kalman(mass[1:], g[1:], rho[1:], dt[1:], torque_var[1:],
                                            velocity_var, q_f, np.zeros(n), force0, p0)
     # Textbook: x = [v; F], predict with the known input, update with H = [I 0].
     x = np.concatenate([qd[0], force0])
@@ -51,7 +65,7 @@ def test_dynamics_kalman_equals_the_textbook_velocity_and_wrench_filter():
         x = phi @ x
         x[:n] += dt[k] * inv @ push[k]
         cov = phi @ cov @ phi.T
-        cov[:n, :n] += dt[k] ** 2 * inv @ np.diag(torque_var) @ inv.T
+        cov[:n, :n] += dt[k] ** 2 * inv @ np.diag(torque_var[k]) @ inv.T
         gain = cov[:, :n] @ np.linalg.inv(cov[:n, :n] + np.diag(velocity_var))
         x = x + gain @ (qd[k] - x[:n])
         cov = cov - gain @ cov[:n, :]

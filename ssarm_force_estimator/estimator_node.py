@@ -17,6 +17,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
 from ssarm_force_estimator.cdr import JointStateDecoder, MessageError, WrenchEncoder
@@ -144,8 +145,16 @@ class EstimatorNode(Node):
         qos = QoSProfile(depth=QUEUE_DEPTH, reliability=ReliabilityPolicy.RELIABLE
                          if self.config.reliable else qos_profile_sensor_data.reliability,
                          durability=qos_profile_sensor_data.durability)
-        self._pub = self.create_publisher(WrenchStamped, self.config.output_topic, 10)
+        # A reliable writer keeps only `depth` unacknowledged samples for a slow reader (a
+        # recorder on a busy machine): 1 s at 1 kHz.
+        self._pub = self.create_publisher(WrenchStamped, self.config.output_topic, QUEUE_DEPTH)
         self._status_pub = self.create_publisher(DiagnosticStatus, '~/status', 10)
+        # Tare, calibrating on/off and start (a new estimator, e.g. once the arm is known),
+        # stamped with the last sample taken before they took effect, so that an offline re-run
+        # of a recording (ssarm_evaluate) applies them alike (docs/bags.md).
+        self._events_pub = self.create_publisher(
+            Header, '~/events', QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        self._sample_stamp = (0, 0)   # (sec, nanosec) of the last sample the estimator took
         # Raw: the CDR bytes go straight to a layout-cached decoder (cdr.JointStateDecoder) and
         # the estimate goes out as bytes (cdr.WrenchEncoder), with no message objects between.
         self._decoder = JointStateDecoder()
@@ -164,6 +173,8 @@ class EstimatorNode(Node):
         warm_up(model, self.config)   # compiled kernels ready before the first sample
         self.model, self.estimator = model, estimator
         self._index_cache.clear()
+        if self.received:   # samples came before: the estimate starts after the last of them
+            self._event('start')
         self.get_logger().info(
             f'{self.config.method} estimator on {model.n} joints '
             f'{list(model.joint_names)} ({self.config.base_link} -> '
@@ -196,6 +207,8 @@ class EstimatorNode(Node):
             if self.estimator is None:
                 pass
             elif changed == {'calibrating'}:
+                if config.calibrating != self.estimator.calibrating:
+                    self._event('calibrating_on' if config.calibrating else 'calibrating_off')
                 self.estimator.set_calibrating(config.calibrating)
             else:
                 estimator = make_estimator(model, config)
@@ -259,6 +272,7 @@ class EstimatorNode(Node):
         except MessageError as exc:
             return self._skip('format', f'JointState not decoded ({exc}): sample skipped')
         if self.estimator is None:
+            self._sample_stamp = (sec, nanosec)   # skipped: a later 'start' event tells so
             return self._skip('model', f'no arm model yet (waiting for {DESCRIPTION_TOPIC}): '
                               'JointState skipped')
         index = self._indices(names)
@@ -278,6 +292,7 @@ class EstimatorNode(Node):
             estimate = estimator.update(stamp, position, velocity, effort)
         except ValueError as exc:
             return self._skip('value', f'sample skipped: {exc}')
+        self._sample_stamp = (sec, nanosec)
         flags = estimate.flags
         if 'reset' in flags:
             self.get_logger().warning(
@@ -323,6 +338,12 @@ class EstimatorNode(Node):
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         self._status_pub.publish(status)
 
+    def _event(self, kind: str) -> None:
+        """Publish an event on ~/events: frame_id = kind, stamp = the last sample's stamp."""
+        event = Header(frame_id=kind)
+        event.stamp.sec, event.stamp.nanosec = self._sample_stamp
+        self._events_pub.publish(event)
+
     def _on_tare(self, request: Trigger.Request, response: Trigger.Response
                  ) -> Trigger.Response:
         if self.estimator is None:
@@ -330,6 +351,7 @@ class EstimatorNode(Node):
             response.message = f'no arm model yet (waiting for {DESCRIPTION_TOPIC})'
             return response
         self.estimator.tare()
+        self._event('tare')
         response.success = True
         duration = self.config.tare_duration
         response.message = (f'tare over the next {duration} s' if duration > 0

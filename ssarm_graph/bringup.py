@@ -50,6 +50,10 @@ NODES = {'sim': 'ssarm_sim', 'estimator': 'ssarm_estimator', 'impedance': 'ssarm
          'record': 'ssarm_record'}
 JOINT_STATE_READERS = 2   # the estimator and the controller, wherever they run
 RECORD_QOS_DEPTH = 1000   # the simulator's publisher history when recording (1 s at 1 kHz)
+# Niceness of the graph's processes while recording in lockstep: the loop runs as fast as the
+# CPU allows and the recorder is not in it, so on a busy machine it fell behind by more than
+# a publisher's history (messages lost); with the recorder first in line it keeps up.
+RECORD_NICENESS = 5
 
 
 @dataclass
@@ -387,7 +391,11 @@ def main(args: list[str] | None = None) -> int:
                         '/joint_states') >= readers, stop, children)
                 command = [*executable(spec.name), *spec.ros_args()]
                 print(f'ssarm_bringup: starting {" ".join(command)}', flush=True)
-                children.append((spec.name, subprocess.Popen(command, start_new_session=True)))
+                process = subprocess.Popen(command, start_new_session=True)
+                children.append((spec.name, process))
+                if 'record' in chosen and ns.real_time_factor == 0.0:
+                    with contextlib.suppress(OSError):   # before it starts its DDS threads
+                        os.setpriority(os.PRIO_PROCESS, process.pid, RECORD_NICENESS)
         reason = ''
         while not reason:
             executor.spin_once(timeout_sec=0.05)

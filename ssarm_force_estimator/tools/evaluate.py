@@ -19,6 +19,11 @@ from ssarm_force_estimator.tools.bag_io import BagError, one_line, open_reader
 JOINT_STATE_TYPE = 'sensor_msgs/msg/JointState'
 WRENCH_TYPE = 'geometry_msgs/msg/WrenchStamped'
 DEFAULT_TRUTH_TOPIC = '/ft_sensor/wrench'
+DEFAULT_EVENTS_TOPIC = '/ssarm_estimator/events'
+EVENT_TYPE = 'std_msgs/msg/Header'
+# The live estimator's tare / calibrating / start events (estimator node, ~/events).
+EVENTS = ('tare', 'calibrating_on', 'calibrating_off', 'start')
+RECORDED_PARAMS = 'ssarm_estimator.params.yaml'   # written into the bag by ssarm_bringup
 DEFAULT_SKIP = 0.3  # s: the benchmark's settling window
 AXES = ('x', 'y', 'z')
 CHUNK = 50_000  # samples per update_batch call (bounded memory, progress updates)
@@ -88,6 +93,16 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--joint-states-topic', help='JointState topic (default /joint_states)')
     parser.add_argument('--truth-topic', default=DEFAULT_TRUTH_TOPIC,
                         help=f'ground-truth WrenchStamped topic (default {DEFAULT_TRUTH_TOPIC})')
+    parser.add_argument('--estimate-topic', metavar='TOPIC',
+                        help='also score the estimate recorded live on TOPIC (e.g. '
+                             '/estimated_wrench) and compare it with the offline re-run')
+    parser.add_argument('--live-only', action='store_true',
+                        help='with --estimate-topic: score the recorded estimate only, no '
+                             'offline re-run')
+    parser.add_argument('--events-topic', default=DEFAULT_EVENTS_TOPIC, metavar='TOPIC',
+                        help='the live estimator\'s tare/calibrating events, applied to the '
+                             f're-run at their stamps (default {DEFAULT_EVENTS_TOPIC}; '
+                             '"" to ignore them)')
     parser.add_argument('--skip', type=float, default=DEFAULT_SKIP,
                         help=f'seconds at the start left out of the metrics (default '
                              f'{DEFAULT_SKIP})')
@@ -142,15 +157,27 @@ def _connections(reader: Any, topic: str, msgtype: str) -> list[Any]:
     return connections
 
 
-def read_bag(path: Path, joint_topic: str, truth_topic: str | None, progress: Progress
+def read_bag(path: Path, joint_topic: str, truth_topic: str | None, progress: Progress,
+             extra: dict[str, tuple[str, bool, list[bytes]]] | None = None
              ) -> tuple[list[bytes], list[int], list[bytes]]:
-    """Return the raw JointState messages, their bag times (ns) and the raw truth messages."""
+    """Return the raw JointState messages, their bag times (ns) and the raw truth messages.
+
+    `extra` maps more topics to (type, required, list): their raw messages are appended to the
+    list in the same pass; a topic not required may be absent from the bag.
+    """
     reader = open_reader(path)
     try:
         joints = _connections(reader, joint_topic, JOINT_STATE_TYPE)
         truth = _connections(reader, truth_topic, WRENCH_TYPE) if truth_topic else []
         wanted = joints + truth
         joint_ids = {c.id for c in joints}
+        sinks: dict[int, list[bytes]] = {}
+        for topic, (msgtype, required, sink) in (extra or {}).items():
+            if not required and all(c.topic != topic for c in reader.connections):
+                continue
+            for connection in _connections(reader, topic, msgtype):
+                sinks[connection.id] = sink
+                wanted.append(connection)
         total = sum(c.msgcount for c in wanted)
         raws: list[bytes] = []
         times: list[int] = []
@@ -161,6 +188,8 @@ def read_bag(path: Path, joint_topic: str, truth_topic: str | None, progress: Pr
                 if connection.id in joint_ids:
                     raws.append(data if isinstance(data, bytes) else bytes(data))
                     times.append(stamp)
+                elif connection.id in sinks:
+                    sinks[connection.id].append(bytes(data))
                 else:
                     truth_raws.append(data if isinstance(data, bytes) else bytes(data))
                 done += 1
@@ -211,6 +240,85 @@ def align_truth(stamps_ns: np.ndarray, truth_ns: np.ndarray, truth: np.ndarray
     return out
 
 
+def stamp_seconds(stamps_ns: np.ndarray) -> np.ndarray:
+    """Header stamps (ns) in seconds exactly as the node converts them: sec + nanosec * 1e-9.
+
+    (Not ns * 1e-9, which can differ in the last bit: a tare window's end then takes one
+    sample more or less than live.)
+    """
+    sec, nanosec = np.divmod(np.asarray(stamps_ns, dtype=np.int64), 1_000_000_000)
+    return sec.astype(float) + nanosec * 1e-9
+
+
+def decode_events(raws: list[bytes]) -> list[tuple[int, str]]:
+    """Return the (stamp ns, kind) of recorded estimator events, by stamp (stable)."""
+    from ssarm_force_estimator.tools.bag_io import typestore
+
+    store = typestore()
+    events = []
+    for raw in raws:
+        try:
+            msg = store.deserialize_cdr(raw, EVENT_TYPE)
+        except Exception as exc:
+            raise MessageError(f'estimator event not decoded: {one_line(exc)}') from None
+        events.append((msg.stamp.sec * 1_000_000_000 + msg.stamp.nanosec, msg.frame_id))
+    return sorted(events, key=lambda event: event[0])
+
+
+def event_positions(stamps_ns: np.ndarray, events: list[tuple[int, str]]
+                    ) -> list[tuple[int, str]]:
+    """Return (k, kind): each event applies after the first k samples (those stamped <= it).
+
+    Stamps that go back (a reset in the bag) are matched exactly; an event whose stamp is not
+    among them is ignored with a warning.
+    """
+    if len(stamps_ns) < 2 or np.all(np.diff(stamps_ns) > 0):
+        return [(int(np.searchsorted(stamps_ns, ns, side='right')), kind) for ns, kind in events]
+    last = {int(ns): i for i, ns in enumerate(stamps_ns)}
+    out = []
+    for ns, kind in events:
+        if ns in last:
+            out.append((last[ns] + 1, kind))
+        else:
+            print(f'ssarm_evaluate: event {kind} at {ns} ns matches no JointState stamp: '
+                  'ignored', file=sys.stderr)
+    return sorted(out, key=lambda event: event[0])
+
+
+def run_estimator(estimator: Any, make: Any, stamps_s: np.ndarray, q: np.ndarray,
+                  qd: np.ndarray, effort: np.ndarray, events: list[tuple[int, str]],
+                  progress: Progress) -> tuple[np.ndarray, int]:
+    """Run `estimator` over the samples, applying each event after its sample, as live.
+
+    Returns the estimates (N, 6; NaN rows before a first `start` event: the live estimator had
+    not started yet) and the number of those rows. A later `start` (the live node built a new
+    estimator) continues with a fresh one from `make()`.
+    """
+    count = len(stamps_s)
+    estimate = np.full((count, 6), np.nan)
+    starts = [k for k, kind in events if kind == 'start']
+    begin = starts[0] if starts else 0
+    position = begin
+    for k, kind in [*[(max(k, begin), kind) for k, kind in events], (count, '')]:
+        while position < k:
+            stop = min(position + CHUNK, k)
+            estimate[position:stop] = estimator.update_batch(
+                stamps_s[position:stop], q[position:stop], qd[position:stop],
+                effort[position:stop])
+            position = stop
+            progress.show('estimating', stop, count)
+        if kind == 'tare':
+            estimator.tare()
+        elif kind in ('calibrating_on', 'calibrating_off'):
+            estimator.set_calibrating(kind == 'calibrating_on')
+        elif kind == 'start' and k > begin:
+            estimator = make()
+        elif kind and kind != 'start':
+            print(f'ssarm_evaluate: unknown estimator event {kind!r} ignored', file=sys.stderr)
+    progress.show('estimating', count, count, force=True)
+    return estimate, begin
+
+
 def compute_metrics(estimate: np.ndarray, truth: np.ndarray, scored: np.ndarray
                     ) -> dict[str, Any]:
     """Force metrics over the scored samples (N and %).
@@ -244,8 +352,16 @@ def evaluate_bag(bag: Path, *, urdf: Path | None = None, base_link: str | None =
                  method: str | None = None, joint_states_topic: str | None = None,
                  truth_topic: str = DEFAULT_TRUTH_TOPIC, skip: float = DEFAULT_SKIP,
                  progress: Progress | None = None, setup: tuple[Any, Any] | None = None,
-                 calibration_bag: Path | None = None) -> Evaluation:
+                 calibration_bag: Path | None = None, estimate_topic: str | None = None,
+                 events_topic: str | None = DEFAULT_EVENTS_TOPIC, rerun: bool = True
+                 ) -> Evaluation:
     """Run the estimator over a bag as the node would and score it against the truth topic.
+
+    The live estimator's events (`events_topic`: tare, calibrating on/off, start) are applied
+    after the samples they are stamped with, and without `params_file` the estimator
+    parameters ssarm_bringup recorded with the bag are used, so the re-run reproduces the live
+    estimate. `estimate_topic`: the recorded live estimate is scored too (`metrics['live']`)
+    and compared with the re-run; `rerun=False` scores it alone.
 
     `setup` = (RobotModel, EstimatorConfig) replaces the URDF/params options (used by the
     paper reproduction, which tunes configurations in code). `calibration_bag`: a bag of free
@@ -257,9 +373,21 @@ def evaluate_bag(bag: Path, *, urdf: Path | None = None, base_link: str | None =
     progress = progress or Progress(False)
     if not math.isfinite(skip) or skip < 0.0:
         raise UsageError(f'--skip must be a non-negative number of seconds, got {skip}')
+    recorded = bag / RECORDED_PARAMS
+    if params_file is None and setup is None and recorded.is_file():
+        params_file = recorded   # the estimator parameters of the live run
     model, config = setup or load_setup(urdf, base_link, tip_link, params_file, method)
     topic = joint_states_topic or config.input_topic
-    raws, times, truth_raws = read_bag(bag, topic, truth_topic, progress)
+    if not rerun and not estimate_topic:
+        raise UsageError('--live-only needs --estimate-topic')
+    live_raws: list[bytes] = []
+    event_raws: list[bytes] = []
+    extra = {}
+    if estimate_topic:
+        extra[estimate_topic] = (WRENCH_TYPE, True, live_raws)
+    if events_topic and rerun:
+        extra[events_topic] = (EVENT_TYPE, False, event_raws)
+    raws, times, truth_raws = read_bag(bag, topic, truth_topic, progress, extra)
     started = time.perf_counter()
     states = decode_joint_states(raws, model.joint_names)
     if states.effort.shape[1] == 0:
@@ -270,7 +398,7 @@ def evaluate_bag(bag: Path, *, urdf: Path | None = None, base_link: str | None =
     stamps_ns = states.stamps
     if not np.any(stamps_ns != stamps_ns[0]):
         raise BagError(f'the JointState messages on {topic} have no usable header stamps')
-    stamps_s = stamps_ns * 1e-9  # as the node converts a header stamp
+    stamps_s = stamp_seconds(stamps_ns)
     qd = states.velocity
     if qd.shape[1] == 0:
         # Some drivers publish no velocities: differentiate positions (the node would need
@@ -285,14 +413,14 @@ def evaluate_bag(bag: Path, *, urdf: Path | None = None, base_link: str | None =
     if calibration_bag is not None:
         calibrate(estimator, calibration_bag, topic, model.joint_names, progress)
     count = len(stamps_s)
-    estimate = np.empty((count, 6))
-    for start in range(0, count, CHUNK):
-        stop = min(start + CHUNK, count)
-        estimate[start:stop] = estimator.update_batch(
-            stamps_s[start:stop], states.position[start:stop], qd[start:stop],
-            states.effort[start:stop])
-        progress.show('estimating', stop, count)
-    progress.show('estimating', count, count, force=True)
+    events = event_positions(stamps_ns, decode_events(event_raws))
+    not_started = 0
+    if rerun:
+        estimate, not_started = run_estimator(
+            estimator, lambda: make_estimator(model, config), stamps_s, states.position, qd,
+            states.effort, events, progress)
+    else:
+        estimate = np.full((count, 6), np.nan)
     elapsed = time.perf_counter() - started
     progress.done()
 
@@ -307,13 +435,41 @@ def evaluate_bag(bag: Path, *, urdf: Path | None = None, base_link: str | None =
             raise BagError(f'ground truth on {truth_topic} is in frame {", ".join(sorted(frames))}'
                            f', expected the base frame {model.base_link}')
         truth = align_truth(stamps_ns, wrenches.stamps, wrenches.wrench)
-        scored = ((relative >= skip) & np.isfinite(truth[:, :3]).all(axis=1)
-                  & np.isfinite(estimate[:, :3]).all(axis=1))
-        metrics = compute_metrics(estimate, truth, scored)
+    started_rows = np.arange(count) >= not_started
+    non_finite = int((~np.isfinite(estimate[:, :3]).all(axis=1) & started_rows).sum())
+    live = None
+    if estimate_topic:
+        live = live_estimate(live_raws, estimate_topic, stamps_ns, model.base_link)
+    if truth_topic:
+        window = (relative >= skip) & np.isfinite(truth[:, :3]).all(axis=1) & started_rows
+        if rerun:
+            scored = window & np.isfinite(estimate[:, :3]).all(axis=1)
+            metrics = checked_metrics(estimate, truth, window, scored, 'estimates')
+        if live is not None:
+            live_scored = window & np.isfinite(live[:, :3]).all(axis=1)
+            live_metrics = checked_metrics(live, truth, window, live_scored,
+                                           f'live estimates on {estimate_topic}')
+            if rerun:
+                metrics['live'] = live_metrics
+            else:
+                metrics, estimate, scored = live_metrics, live, live_scored
+    if live is not None:
+        if rerun:
+            both = np.isfinite(live[:, :3]).all(axis=1) & np.isfinite(estimate[:, :3]).all(axis=1)
+            difference = np.abs(live[both, :3] - estimate[both, :3])
+            metrics['live_vs_offline'] = {
+                'samples': int(both.sum()),
+                'max_difference_n': float(difference.max()) if both.any() else math.nan}
+        metrics['live_samples'] = int(np.isfinite(live[:, :3]).all(axis=1).sum())
+        metrics['estimate_topic'] = estimate_topic
     metrics.update({
         'method': config.method,
+        'rerun': rerun,
         'joint_state_samples': count,
-        'non_finite_estimates': int((~np.isfinite(estimate[:, :3]).all(axis=1)).sum()),
+        'non_finite_estimates': non_finite,
+        'not_started_live': not_started,
+        'events': [kind for _, kind in events],
+        'params_file': None if params_file is None else str(params_file),
         'skip_s': skip,
         'duration_s': float(relative[-1]),
         'bag': str(bag),
@@ -328,6 +484,36 @@ def evaluate_bag(bag: Path, *, urdf: Path | None = None, base_link: str | None =
                       output_topic=config.output_topic)
 
 
+def checked_metrics(estimate: np.ndarray, truth: np.ndarray, window: np.ndarray,
+                    scored: np.ndarray, what: str) -> dict[str, Any]:
+    """compute_metrics, with the reason when nothing is left: non-finite estimates or no truth."""
+    if not scored.any() and window.any():
+        bad, total = int((window & ~scored).sum()), int(window.sum())
+        raise BagError(f'no sample left to score: {bad} non-finite {what} (of the {total} '
+                       f'samples with ground truth after --skip)')
+    return compute_metrics(estimate, truth, scored)
+
+
+def live_estimate(raws: list[bytes], topic: str, stamps_ns: np.ndarray, base_link: str
+                  ) -> np.ndarray:
+    """Return the recorded estimates at the JointState stamps (N, 6; NaN where none)."""
+    if not raws:
+        raise BagError(f'topic {topic} has no messages')
+    wrenches = decode_wrenches(raws)
+    frames = wrenches.frames - {''}
+    if frames - {base_link}:
+        raise BagError(f'the estimate on {topic} is in frame {", ".join(sorted(frames))}; only '
+                       f'the base frame {base_link} is scored')
+    out = np.full((len(stamps_ns), 6), np.nan)
+    order = np.argsort(stamps_ns, kind='stable')
+    sorted_ns = stamps_ns[order]
+    where = np.searchsorted(sorted_ns, wrenches.stamps)
+    where = np.minimum(where, len(sorted_ns) - 1)
+    hit = sorted_ns[where] == wrenches.stamps
+    out[order[where[hit]]] = wrenches.wrench[hit]
+    return out
+
+
 def calibrate(estimator: Any, bag: Path, topic: str, joint_names: tuple[str, ...],
               progress: Progress) -> None:
     """Run `estimator` over the JointStates of a free-motion bag with calibration on."""
@@ -337,7 +523,7 @@ def calibrate(estimator: Any, bag: Path, topic: str, joint_names: tuple[str, ...
         raise BagError(f'calibration bag {bag}: the JointStates on {topic} need velocities and '
                        'efforts')
     estimator.set_calibrating(True)
-    stamps_s = states.stamps * 1e-9
+    stamps_s = stamp_seconds(states.stamps)
     for start in range(0, len(stamps_s), CHUNK):
         stop = min(start + CHUNK, len(stamps_s))
         estimator.update_batch(stamps_s[start:stop], states.position[start:stop],
@@ -360,8 +546,34 @@ def format_table(metrics: dict[str, Any]) -> str:
         ('max error [N]', f'{metrics["max_error_n"]:.4f}'),
         ('max |F_true| [N]', f'{metrics["max_true_force_n"]:.4f}'),
     ]
+    if metrics.get('non_finite_estimates'):
+        rows.append(('non-finite estimates', f'{metrics["non_finite_estimates"]} (not scored)'))
+    if metrics.get('not_started_live'):
+        rows.append(('before the live start', f'{metrics["not_started_live"]} samples (the live '
+                                               'estimator had not started: not scored)'))
     width = max(len(k) for k, _ in rows)
     return '\n'.join(f'{k:<{width}}  {v}' for k, v in rows)
+
+
+def format_comparison(metrics: dict[str, Any]) -> str:
+    """Return one row per scored estimate (offline re-run, live) and their largest difference."""
+    rows = [('live' if not metrics['rerun'] else 'offline re-run', metrics)]
+    if 'live' in metrics:
+        rows.append(('live', metrics['live']))
+    topic = metrics['estimate_topic']
+    rows = [(f'{name} ({topic})' if name == 'live' else name, m) for name, m in rows
+            if 'rmse_n' in m]
+    width = max([len('estimate')] + [len(label) for label, _ in rows]) + 2
+    lines = [f'{"estimate":<{width}}{"samples":>9}{"RMSE [N]":>10}{"error [%]":>11}'
+             f'{"max error [N]":>15}']
+    for label, m in rows:
+        lines.append(f'{label:<{width}}{m["samples"]:>9}{m["rmse_n"]:>10.4f}'
+                     f'{m["percentage_error"]:>11.2f}{m["max_error_n"]:>15.4f}')
+    compared = metrics.get('live_vs_offline')
+    if compared:
+        lines.append(f'live vs offline re-run: max |difference| {compared["max_difference_n"]:.3g}'
+                     f' N over {compared["samples"]} samples')
+    return '\n'.join(lines)
 
 
 def write_plots(evaluation: Evaluation, directory: Path, title: str = '') -> list[Path]:
@@ -493,7 +705,9 @@ def main(args: list[str] | None = None) -> int:
             ns.bag, urdf=ns.urdf, base_link=ns.base_link, tip_link=ns.tip_link,
             params_file=ns.params_file, method=ns.method,
             joint_states_topic=ns.joint_states_topic, truth_topic=ns.truth_topic,
-            skip=ns.skip, progress=progress, calibration_bag=ns.calibration_bag)
+            skip=ns.skip, progress=progress, calibration_bag=ns.calibration_bag,
+            estimate_topic=ns.estimate_topic, events_topic=ns.events_topic or None,
+            rerun=not ns.live_only)
         if ns.output is not None:
             count = write_output_bag(ns.bag, ns.output, evaluation)
             print(f'ssarm_evaluate: wrote {ns.output} with {count} estimates on '
@@ -514,6 +728,8 @@ def main(args: list[str] | None = None) -> int:
         progress.done()
         return fail(f'unexpected error: {type(exc).__name__}: {one_line(exc)}', 1)
     print(format_table(evaluation.metrics))
+    if ns.estimate_topic:
+        print(format_comparison(evaluation.metrics))
     if ns.json:
         print(json.dumps(_json_safe(evaluation.metrics), sort_keys=True))
     return 0

@@ -151,23 +151,36 @@ def bag_stamps(bag: Path) -> dict[str, list[int]]:
     return stamps
 
 
-def test_a_recording_starts_at_the_first_step_and_has_no_gap(tmp_path: Path) -> None:
-    """The simulator starts once the recorder is subscribed: nothing is missing from the bag."""
+def test_a_recording_is_complete_and_its_rerun_is_the_live_estimate(tmp_path: Path) -> None:
+    """Nothing is missing from the bag, and its offline re-run is what ran live.
+
+    The simulator starts once the recorder is subscribed; the estimator's tare (5 mm above the
+    table, ~2.3 s) is recorded, so ssarm_evaluate with the recorded parameters reproduces it.
+    """
+    from ssarm_force_estimator.tools.evaluate import evaluate_bag
+
     bag = tmp_path / 'run'
-    process = launch('--feedback', 'ft_sensor', '--duration', '0.5', '--record', str(bag))
-    output, _ = process.communicate(timeout=120)
+    process = launch('--feedback', 'estimated', '--duration', '3.0', '--record', str(bag))
+    output, _ = process.communicate(timeout=180)
     assert process.returncode == 0, output
     stamps = bag_stamps(bag)
     dt_ns = 1_000_000   # config/sim.yaml
-    for topic in ('/joint_states', '/ft_sensor/wrench', '/clock', '/joint_commands',
-                  '/estimated_wrench'):
+    for topic in ('/joint_states', '/ft_sensor/wrench', '/clock', '/estimated_wrench',
+                  '/joint_commands'):
         series = stamps[topic]
         assert series[0] in (0, dt_ns), (topic, series[:3])
-        assert set(map(int, np.diff(series))) == {dt_ns}, topic   # every step, in order
-        assert series[-1] >= 500 * dt_ns, topic
+        assert series[-1] >= 3000 * dt_ns, topic
+        if topic != '/joint_commands':   # (the controller's publisher keeps only 10 samples)
+            assert set(map(int, np.diff(series))) == {dt_ns}, topic   # every step, in order
     assert stamps['/ft_sensor/wrench'] == stamps['/joint_states']
     # The estimator's parameters of the run are kept with the bag, for ssarm_evaluate.
     params = yaml.safe_load((bag / bringup.ESTIMATOR_PARAMS).read_text())
     assert params['ssarm_estimator']['ros__parameters']['method'] == yaml.safe_load(
         (ROOT / 'config' / 'estimator.yaml').read_text())['ssarm_estimator'][
         'ros__parameters']['method']
+    result = evaluate_bag(bag, estimate_topic='/estimated_wrench').metrics
+    assert 'tare' in result['events']
+    assert result['params_file'] == str(bag / bringup.ESTIMATOR_PARAMS)
+    compared = result['live_vs_offline']
+    assert compared['samples'] == len(stamps['/estimated_wrench'])
+    assert compared['max_difference_n'] < 1e-9

@@ -43,6 +43,12 @@ def model_data(duration: float = 2.0, dt: float = 0.001) -> dict[str, np.ndarray
             'names': np.asarray(NAMES)}
 
 
+def seconds(stamps_ns: np.ndarray) -> np.ndarray:
+    """Header stamps in seconds as the estimator node computes them: sec + nanosec * 1e-9."""
+    sec, nanosec = np.divmod(stamps_ns, 1_000_000_000)
+    return sec + nanosec * 1e-9
+
+
 def write(path: Path, data: dict[str, np.ndarray], **kwargs) -> Path:
     write_bag(path, data['stamps_ns'], tuple(data['names']), data['q'], data['qd'],
               data['effort'], data['wrench'], **kwargs)
@@ -55,7 +61,7 @@ def expected_metrics(data: dict[str, np.ndarray], method: str | None = None,
     model = RobotModel.from_urdf(default_urdf_path(), 'base_link', 'tool0')
     config = EstimatorConfig() if method is None else EstimatorConfig(method=method)
     estimator = make_estimator(model, config)
-    stamps = data['stamps_ns'] * 1e-9
+    stamps = seconds(data['stamps_ns'])
     estimate = estimator.update_batch(stamps, data['q'], data['qd'], data['effort'])
     keep = (data['stamps_ns'] - data['stamps_ns'][0]) * 1e-9 >= skip
     error = estimate[keep, :3] - data['wrench'][keep, :3]
@@ -305,10 +311,146 @@ def test_calibration_bag_learns_the_model_error_first(tmp_path, capsys):
     model = RobotModel.from_urdf(default_urdf_path(), 'base_link', 'tool0')
     estimator = make_estimator(model, EstimatorConfig())
     estimator.set_calibrating(True)
-    estimator.update_batch(free['stamps_ns'] * 1e-9, free['q'], free['qd'], free['effort'])
+    estimator.update_batch(seconds(free['stamps_ns']), free['q'], free['qd'], free['effort'])
     estimator.set_calibrating(False)
-    estimate = estimator.update_batch(loaded['stamps_ns'] * 1e-9, loaded['q'], loaded['qd'],
+    estimate = estimator.update_batch(seconds(loaded['stamps_ns']), loaded['q'], loaded['qd'],
                                       loaded['effort'])
     keep = (loaded['stamps_ns'] - loaded['stamps_ns'][0]) * 1e-9 >= 0.3
     rmse = np.sqrt(np.mean(np.sum((estimate[keep, :3] - loaded['wrench'][keep, :3])**2, axis=1)))
     assert calibrated['rmse_n'] == pytest.approx(rmse, rel=1e-9)
+
+
+def live_bag(path: Path, data: dict[str, np.ndarray], live: np.ndarray,
+             events: list[tuple[int, str]]) -> Path:
+    """A bag as ssarm_bringup records it: JointStates, truth, the live estimate and events."""
+    from rosbags.rosbag2 import Writer
+
+    from ssarm_force_estimator.cdr import encode_wrenches
+    from ssarm_graph.sim_bag import encode_joint_states
+
+    store = typestore()
+    header = store.types['std_msgs/msg/Header']
+    time_type = store.types['builtin_interfaces/msg/Time']
+    stamps = data['stamps_ns']
+    finite = np.isfinite(live).all(axis=1) | np.isnan(live).all(axis=1)
+    with Writer(path, version=9) as writer:
+        js = writer.add_connection('/joint_states', 'sensor_msgs/msg/JointState',
+                                   typestore=store)
+        ft = writer.add_connection('/ft_sensor/wrench', 'geometry_msgs/msg/WrenchStamped',
+                                   typestore=store)
+        est = writer.add_connection('/estimated_wrench', 'geometry_msgs/msg/WrenchStamped',
+                                    typestore=store)
+        ev = writer.add_connection('/ssarm_estimator/events', 'std_msgs/msg/Header',
+                                   typestore=store)
+        joints = encode_joint_states(stamps, tuple(data['names']), data['q'], data['qd'],
+                                     data['effort'])
+        truth = encode_wrenches(stamps, data['wrench'], 'base_link')
+        estimates = encode_wrenches(stamps, live, 'base_link')
+        pending = sorted(events)
+        for k, t in enumerate(stamps):
+            writer.write(js, int(t), joints[k])
+            writer.write(ft, int(t), truth[k])
+            if finite[k]:
+                writer.write(est, int(t) + 1, estimates[k])
+            while pending and pending[0][0] == k:
+                sec, nanosec = divmod(int(t), 10**9)
+                message = header(stamp=time_type(sec=sec, nanosec=nanosec),
+                                 frame_id=pending.pop(0)[1])
+                writer.write(ev, int(t) + 2, store.serialize_cdr(message, 'std_msgs/msg/Header'))
+    return path
+
+
+def live_run(data: dict[str, np.ndarray], events: list[tuple[int, str]],
+             start: int = 0) -> np.ndarray:
+    """Return what the estimator node publishes: one `update` a sample.
+
+    Stamps as the node converts them (sec + nanosec 1e-9), each event after the sample it is
+    stamped with, nothing before sample `start`.
+    """
+    model = RobotModel.from_urdf(default_urdf_path(), 'base_link', 'tool0')
+    estimator = make_estimator(model, EstimatorConfig())
+    live = np.full((len(data['stamps_ns']), 6), np.nan)
+    for k, ns in enumerate(data['stamps_ns']):
+        if k < start:
+            continue
+        sec, nanosec = divmod(int(ns), 10**9)
+        live[k] = estimator.update(sec + nanosec * 1e-9, data['q'][k], data['qd'][k],
+                                   data['effort'][k]).wrench
+        for _ in [kind for at, kind in events if at == k and kind == 'tare']:
+            estimator.tare()
+    return live
+
+
+def test_the_rerun_applies_the_live_tare_events_and_matches_the_live_estimate(tmp_path, capsys):
+    data = model_data(duration=2.0)
+    events = [(800, 'tare'), (1500, 'tare')]   # while a force acts: the estimate drops to 0
+    live = live_run(data, events)
+    bag = live_bag(tmp_path / 'live', data, live, events)
+    result = run_json(capsys, str(bag), '--estimate-topic', '/estimated_wrench')
+    assert result['events'] == ['tare', 'tare']
+    assert result['live_vs_offline']['samples'] == len(data['stamps_ns'])
+    assert result['live_vs_offline']['max_difference_n'] < 1e-9
+    for key in ('samples', 'rmse_n', 'percentage_error', 'max_error_n'):
+        assert result['live'][key] == pytest.approx(result[key], rel=1e-9, abs=1e-12)
+    # The tares matter: ignoring them, the re-run is far from what ran live.
+    ignored = run_json(capsys, str(bag), '--estimate-topic', '/estimated_wrench',
+                       '--events-topic', '')
+    assert ignored['events'] == []
+    assert ignored['live_vs_offline']['max_difference_n'] > 1.0
+    # Both rows in the table.
+    assert evaluate.main([str(bag), '--estimate-topic', '/estimated_wrench', '--quiet']) == 0
+    out = capsys.readouterr().out
+    assert 'offline re-run' in out and 'live (/estimated_wrench)' in out
+    assert 'max |difference|' in out
+
+
+def test_a_late_live_start_leaves_the_first_samples_unscored(tmp_path, capsys):
+    """A 'start' event: the live estimator began after that sample (e.g. arm model late)."""
+    data = model_data(duration=1.5)
+    live = live_run(data, [], start=301)
+    bag = live_bag(tmp_path / 'late', data, live, [(300, 'start')])
+    result = run_json(capsys, str(bag), '--estimate-topic', '/estimated_wrench', '--skip', '0')
+    assert result['not_started_live'] == 301
+    assert result['non_finite_estimates'] == 0
+    assert result['samples'] == len(data['stamps_ns']) - 301
+    assert result['live_vs_offline']['max_difference_n'] < 1e-9
+
+
+def test_live_only_and_non_finite_estimates_are_said(tmp_path, capsys):
+    data = model_data(duration=1.0)
+    live = live_run(data, [])
+    bag = live_bag(tmp_path / 'live', data, live, [])
+    result = run_json(capsys, str(bag), '--estimate-topic', '/estimated_wrench', '--live-only')
+    assert result['rerun'] is False and 'live_vs_offline' not in result
+    _, expected = expected_metrics(data)
+    assert result['rmse_n'] == pytest.approx(expected['rmse_n'], rel=1e-6)
+    assert evaluate.main([str(bag), '--live-only', '--quiet']) == 2
+    assert '--live-only needs --estimate-topic' in capsys.readouterr().err
+    # A live estimate that is NaN throughout: said as such, not as missing ground truth.
+    nan_bag = live_bag(tmp_path / 'nan', data, np.full_like(live, np.nan), [])
+    reader = open_reader(nan_bag)   # written even though non-finite
+    try:
+        assert any(c.topic == '/estimated_wrench' for c in reader.connections)
+    finally:
+        reader.close()
+    assert evaluate.main([str(nan_bag), '--estimate-topic', '/estimated_wrench',
+                          '--live-only', '--quiet']) == 1
+    err = capsys.readouterr().err
+    assert 'non-finite live estimates' in err and 'ground truth' in err
+    assert f'{len(data["stamps_ns"]) - 300} non-finite' in err
+
+
+def test_the_estimator_parameters_recorded_with_the_bag_are_used(tmp_path, capsys):
+    data = model_data(duration=1.0)
+    bag = write(tmp_path / 'run', data)
+    (bag / evaluate.RECORDED_PARAMS).write_text(
+        'ssarm_estimator:\n  ros__parameters:\n    method: momentum_observer\n')
+    result = run_json(capsys, str(bag))
+    assert result['method'] == 'momentum_observer'
+    assert result['params_file'] == str(bag / evaluate.RECORDED_PARAMS)
+    _, expected = expected_metrics(data, method='momentum_observer')
+    check(result, expected)
+    # An explicit --params-file wins.
+    mine = tmp_path / 'mine.yaml'
+    mine.write_text('ssarm_estimator:\n  ros__parameters:\n    method: sise\n')
+    assert run_json(capsys, str(bag), '--params-file', str(mine))['method'] == 'sise'

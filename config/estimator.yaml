@@ -24,7 +24,17 @@ ssarm_estimator:
     velocity_variance: [0.000001]  # (rad/s)^2: noise of the measured joint velocity
     learn_velocity_noise: true   # replace velocity_variance by what a free-motion calibration
     #                              measures (lag-2 covariance of the residual's difference)
-    components: force            # force (3 components) | wrench (6; needs n >= 6 joints)
+    # A joint slower than stribeck_velocity may stick; its friction is then anything within
+    # +- its stiction band: a torque variance band^2 / 3 x exp(-(qd / stribeck_velocity)^2),
+    # so the filter leans on the joints that move (docs/estimator.md, section 2c).
+    stiction_uncertainty: true
+    stiction_torque: []          # N m per joint (1 or n values); empty: the calibrated Coulomb
+    #                              + Stribeck coefficients (none before a calibration)
+    uncertain_force_std: 1.0     # N: flag poorly_determined (~/status WARN) above this std
+    # Wrench components estimated: [force] (3) | [wrench] (6; needs n >= 6 joints) | any names
+    # of fx fy fz tx ty tz. A task that knows its contact normal can ask for fewer, e.g. [fz]
+    # (config/estimator_wiping.yaml): one unknown, n - 1 joints of redundancy.
+    components: [force]
     singular_threshold: 0.05     # m: smallest singular value of J^T before damping
 
     # --- filter -----------------------------------------------------------------------------

@@ -45,7 +45,14 @@ DESCRIPTIONS = {
     'r_v': 'joint torque sensor noise variance, (N m)^2 (1 or n values)',
     'cutoff': 'cutoff of each section of the residual/acceleration low-pass, Hz',
     'filter_order': 'number of first-order sections of that low-pass (1 or 2)',
-    'components': 'force (3 components, n >= 3) | wrench (6, n >= 6)',
+    'components': '[force] (3 components, n >= 3) | [wrench] (6, n >= 6) | names of fx fy fz '
+                  'tx ty tz, e.g. [fz] for a contact of known normal',
+    'stiction_uncertainty': 'a joint slower than stribeck_velocity may stick: its friction is '
+                            'a torque uncertainty within +- its stiction band (kalman)',
+    'stiction_torque': 'stiction band per joint, N m (1 or n values; empty: the calibrated '
+                       'Coulomb + Stribeck)',
+    'uncertain_force_std': 'flag poorly_determined (~/status WARN) while the estimate\'s std, '
+                           'sqrt of its covariance trace, exceeds this, N',
     'singular_threshold': 'smallest singular value of J^T below which the solution is damped, m',
     'tare_duration': 'seconds averaged by the start-up tare and by ~/tare (0 = one sample)',
     'calibration': 'off | startup (fit while the start-up window lasts) | manual (calibrating)',
@@ -324,7 +331,8 @@ class EstimatorNode(Node):
         status = DiagnosticStatus()
         status.name = f'{self.get_name()}: external wrench estimate'
         status.hardware_id = self.config.tip_link
-        status.level = DiagnosticStatus.OK if estimate.valid else DiagnosticStatus.WARN
+        status.level = (DiagnosticStatus.OK if estimate.valid
+                        and 'poorly_determined' not in estimate.flags else DiagnosticStatus.WARN)
         status.message = ', '.join(estimate.flags) or 'ok'
         values = {'valid': str(estimate.valid).lower(), 'method': self.config.method,
                   'covariance_trace': f'{estimate.covariance_trace:.6g}',

@@ -15,6 +15,7 @@ COMPENSATIONS = ('none', 'gravity', 'full')
 CALIBRATIONS = ('off', 'startup', 'manual')
 CALIBRATION_TERMS = ('offset', 'gravity', 'inertia', 'viscous', 'coulomb', 'stribeck')
 COMPONENTS = ('force', 'wrench')
+WRENCH_NAMES = ('fx', 'fy', 'fz', 'tx', 'ty', 'tz')   # components: a subset, e.g. [fz]
 FRAMES = ('base', 'tool')
 NODE_NAME = 'ssarm_estimator'
 
@@ -39,7 +40,10 @@ class EstimatorConfig:
     disturbance_variance: tuple[float, ...] = (0.075,)
     velocity_variance: tuple[float, ...] = (1e-6,)
     learn_velocity_noise: bool = True
-    components: str = 'force'
+    stiction_uncertainty: bool = True
+    stiction_torque: tuple[float, ...] = ()
+    uncertain_force_std: float = 1.0
+    components: tuple[str, ...] = ('force',)
     singular_threshold: float = 0.05
     tare_duration: float = 0.1
     calibration: str = 'manual'
@@ -66,7 +70,13 @@ class EstimatorConfig:
         _one_of('method', self.method, METHODS)
         _one_of('compensation', self.compensation, COMPENSATIONS)
         _one_of('calibration', self.calibration, CALIBRATIONS)
-        _one_of('components', self.components, COMPONENTS)
+        if isinstance(self.components, str):   # EstimatorConfig(components='force')
+            object.__setattr__(self, 'components', (self.components,))
+        component_indices(self.components)   # raises with the reason
+        if not all(math.isfinite(v) and v >= 0.0 for v in self.stiction_torque):
+            raise ValueError(f'stiction_torque must be non-negative finite numbers (N m per '
+                             f'joint; empty: from the calibration), got '
+                             f'{list(self.stiction_torque)}')
         _one_of('frame', self.frame, FRAMES)
         for name in ('m_bar', 'r_w', 'r_v', 'disturbance_variance', 'velocity_variance'):
             values = getattr(self, name)
@@ -76,7 +86,7 @@ class EstimatorConfig:
             if name != 'm_bar' and not values:
                 raise ValueError(f'{name} needs at least one value')
         for name in ('cutoff', 'singular_threshold', 'max_gap', 'coulomb_velocity', 'force_rate',
-                     'stribeck_velocity'):
+                     'stribeck_velocity', 'uncertain_force_std'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f'{name} must be a positive finite number, got {value}')
@@ -133,6 +143,24 @@ class EstimatorConfig:
         return EstimatorConfig.from_dict(data)
 
 
+def component_indices(components: tuple[str, ...]) -> tuple[int, ...]:
+    """Return the wrench indices (ascending) of `components`, or ValueError why not.
+
+    [force] = fx, fy, fz; [wrench] = all six; or any subset of the names fx fy fz tx ty tz
+    (e.g. [fz] for a contact of known normal: fewer unknowns, more redundancy).
+    """
+    names = tuple(components)
+    if names == ('force',):
+        return (0, 1, 2)
+    if names == ('wrench',):
+        return (0, 1, 2, 3, 4, 5)
+    unknown = [c for c in names if c not in WRENCH_NAMES]
+    if unknown or not names or len(set(names)) != len(names):
+        raise ValueError(f'components must be [force], [wrench] or distinct names of '
+                         f'{list(WRENCH_NAMES)}, got {list(names)}')
+    return tuple(sorted(WRENCH_NAMES.index(c) for c in names))
+
+
 def _one_of(name: str, value: str, allowed: tuple[str, ...]) -> None:
     if value not in allowed:
         raise ValueError(f'{name} must be one of {list(allowed)}, got {value!r}')
@@ -158,7 +186,7 @@ def _coerce(key: str, value: Any, default: Any) -> Any:
         return value
     if isinstance(default, tuple):
         items = list(value) if isinstance(value, list | tuple) else [value]
-        if key == 'calibration_terms':
+        if key in ('calibration_terms', 'components'):
             if not all(isinstance(v, str) for v in items):
                 raise ValueError(f'{key} must be a list of strings, got {value!r}')
             return tuple(items)

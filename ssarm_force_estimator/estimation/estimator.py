@@ -58,6 +58,7 @@ class Estimator:
         self.r_v = joint_vector(config.r_v, n, 'r_v')
         self.estimated = np.zeros(6, dtype=bool)
         self.estimated[list(self.indices)] = True
+        self._cov_index = np.ix_(self.indices, self.indices)
         self._zeros = np.zeros(3 * n)   # the finiteness test of one sample (`update`)
         calibrating = config.calibration != 'off' or config.calibrating
         self.regressor = (Regressor(model, config.calibration_terms, config.coulomb_velocity,
@@ -171,8 +172,7 @@ class Estimator:
             flags.append('singular')
         flags.extend(self._method_flags())
         cov = np.zeros((6, 6))
-        m = self.m
-        cov[:m, :m] = self._last_cov    # the estimated components are the first m
+        cov[self._cov_index] = self._last_cov    # at the estimated components' indices
         if self.config.frame == 'tool':
             rotate = np.zeros((6, 6))
             rotate[:3, :3] = self._last_rotation.T

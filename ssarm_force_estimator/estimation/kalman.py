@@ -46,7 +46,8 @@ class KalmanEstimator(Estimator):
         self.velocity_variance = joint_vector(config.velocity_variance, self.n,
                                               'velocity_variance')
         self.noise_learned = False
-        self.stiction_variance = self._stiction(None)
+        # (a saved calibration loaded at construction sizes it too)
+        self.stiction_variance = self._stiction(self.theta if self.calibrated else None)
         self._qd_run = np.zeros((0, self.n))
 
     def _method_restart(self) -> None:

@@ -1,0 +1,124 @@
+"""kalman: stiction as a joint-torque uncertainty, fewer wrench components, poorly determined."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from ssarm_force_estimator.estimation import EstimatorConfig, make_estimator
+from ssarm_force_estimator.estimation.config import component_indices
+
+CENTER = np.array([0.0, 0.5, -1.2, -1.0])
+
+
+def _data(synth, nominal, stuck=(), bias=0.0, duration=1.5, wrench=(2.0, -1.0, 3.0)):
+    """Joint sines with the `stuck` joints held still; `bias` N m of friction on them."""
+    t, q, qd, qdd = synth.sines(nominal.n, duration, speed=2.0, center=CENTER)
+    for j in stuck:
+        q[:, j], qd[:, j], qdd[:, j] = CENTER[j], 0.0, 0.0
+    force = np.zeros((len(t), 6))
+    force[t > 0.5, :3] = wrench
+    d = synth.simulate(nominal, nominal, t, q, qd, qdd, force, jts_noise=0.05,
+                       velocity_noise=0.001)
+    for j in stuck:
+        d.effort[t > 0.5, j] += bias     # the friction that holds the joint, unknown
+    return d
+
+
+@pytest.mark.parametrize('components', [('force',), ('fz',), ('fx', 'fz')])
+def test_update_equals_batch_and_fused_with_stiction(nominal, synth, components):
+    d = _data(synth, nominal, stuck=(0,), bias=1.0)
+    config = EstimatorConfig(stiction_torque=(2.0, 1.0, 1.0, 0.5), components=components,
+                             tare_duration=0.05)
+    loop = make_estimator(nominal, config)
+    expected = np.array([loop.update(d.t[k], d.q[k], d.qd[k], d.effort[k]).wrench
+                         for k in range(len(d.t))])
+    batch = make_estimator(nominal, config)
+    cuts = [0, 1, 57, 300, 301, 760, len(d.t)]
+    got = np.concatenate([batch.update_batch(d.t[a:b], d.q[a:b], d.qd[a:b], d.effort[a:b])
+                          for a, b in itertools.pairwise(cuts)])
+    assert np.allclose(got, expected, atol=1e-8, rtol=1e-8)
+    general = make_estimator(nominal, config)
+    general._steady_run = lambda *args: None
+    slow = np.concatenate([general.update_batch(d.t[a:b], d.q[a:b], d.qd[a:b], d.effort[a:b])
+                           for a, b in itertools.pairwise(cuts)])
+    assert np.allclose(got, slow, atol=1e-10, rtol=1e-10)
+    unestimated = [i for i in range(6) if i not in component_indices(components)]
+    assert np.all(got[:, unestimated] == 0.0)
+
+
+def test_stuck_joint_friction_is_not_taken_for_force(nominal, synth):
+    """A joint held by 1.5 N m of friction: its stiction band moves the estimate to the others.
+
+    (Joint 2 stuck: joint 1 and the other two pitch joints still span the force.)
+    """
+    d = _data(synth, nominal, stuck=(1,), bias=1.5)
+    settled = d.t > 1.0
+    errors = {}
+    for band in ((), (2.0,)):
+        est = make_estimator(nominal, EstimatorConfig(stiction_torque=band, tare_duration=0.1))
+        w = est.update_batch(d.t, d.q, d.qd, d.effort)
+        errors[band] = np.sqrt(np.mean(np.sum((w[settled, :3] - d.wrench[settled, :3]) ** 2,
+                                              axis=1)))
+    assert errors[()] > 1.0                   # the unmodelled friction reads as newtons
+    assert errors[(2.0,)] < 0.3 * errors[()]
+
+
+def test_calibrated_coulomb_and_stribeck_size_the_band(nominal, synth):
+    config = EstimatorConfig(calibration='startup', calibration_duration=0.5)
+    est = make_estimator(nominal, config)
+    terms = est.regressor.terms
+    theta = np.zeros(est.p)
+    start = {t: sum({'offset': 4, 'gravity': 16, 'inertia': 4, 'viscous': 4, 'coulomb': 4,
+                     'stribeck': 4}[u] for u in terms[:terms.index(t)]) for t in terms}
+    theta[start['coulomb']:start['coulomb'] + 4] = [1.5, 1.5, 1.0, -0.5]
+    theta[start['stribeck']:start['stribeck'] + 4] = [0.75, 0.0, 0.5, 0.25]
+    assert np.allclose(est._stiction(theta), np.array([2.25, 1.5, 1.5, 0.75]) ** 2 / 3.0)
+    off = make_estimator(nominal, config.replace(stiction_uncertainty=False))
+    assert np.all(off._stiction(theta) == 0.0)
+    assert np.all(est._stiction(None) == 0.0)          # nothing calibrated: nothing assumed
+
+
+def test_fz_only_uses_the_redundant_joints(nominal, synth):
+    """components [fz] on a 4-joint arm: one unknown, known answer, the rest reported 0."""
+    d = _data(synth, nominal, wrench=(0.0, 0.0, 3.0))
+    est = make_estimator(nominal, EstimatorConfig(components=['fz'], tare_duration=0.1))
+    w = est.update_batch(d.t, d.q, d.qd, d.effort)
+    e = est.update(d.t[-1] + 1e-3, d.q[-1], d.qd[-1], d.effort[-1])
+    assert list(e.estimated) == [False, False, True, False, False, False]
+    settled = d.t > 1.0
+    assert np.all(w[:, [0, 1, 3, 4, 5]] == 0.0)
+    assert np.sqrt(np.mean((w[settled, 2] - 3.0) ** 2)) < 0.15
+    assert e.covariance[2, 2] > 0.0 and e.covariance[0, 0] == 0.0
+
+
+def test_poorly_determined_when_every_joint_may_stick(nominal, synth):
+    """At rest with wide stiction bands no joint tells friction from force: flagged."""
+    q = np.tile(CENTER, (400, 1))
+    zero = np.zeros_like(q)
+    effort = nominal.gravity_torques(q)
+    t = np.arange(400) * 1e-3
+    config = EstimatorConfig(stiction_torque=(2.0,), tare_duration=0.05)
+    est = make_estimator(nominal, config)
+    flags = [est.update(t[k], q[k], zero[k], effort[k]).flags for k in range(400)]
+    assert 'poorly_determined' in flags[-1]
+    moving = _data(synth, nominal)
+    est = make_estimator(nominal, EstimatorConfig(tare_duration=0.05))
+    for k in range(600):
+        e = est.update(moving.t[k], moving.q[k], moving.qd[k], moving.effort[k])
+    assert 'poorly_determined' not in e.flags and e.valid
+
+
+def test_components_option():
+    assert component_indices(('force',)) == (0, 1, 2)
+    assert component_indices(('wrench',)) == (0, 1, 2, 3, 4, 5)
+    assert component_indices(('tz', 'fz')) == (2, 5)
+    assert EstimatorConfig.from_dict({'components': 'force'}).components == ('force',)
+    assert EstimatorConfig.from_dict({'components': ['fz']}).components == ('fz',)
+    for bad in (['fq'], ['fz', 'fz'], [], ['force', 'fz']):
+        with pytest.raises(ValueError, match='components'):
+            EstimatorConfig.from_dict({'components': bad})
+    with pytest.raises(ValueError, match='stiction_torque'):
+        EstimatorConfig.from_dict({'stiction_torque': [-1.0]})

@@ -106,6 +106,20 @@ def test_a_params_file_reaches_its_node(tmp_path: Path,
     assert 'dt out of range' in capfd.readouterr().err
 
 
+def test_nodes_selects_a_subset_of_the_graph(capsys: pytest.CaptureFixture[str]) -> None:
+    assert bringup.parse_nodes(None, record=False) == ['sim', 'estimator', 'impedance']
+    assert bringup.parse_nodes(None, record=True) == ['sim', 'estimator', 'impedance', 'record']
+    assert bringup.parse_nodes('impedance', record=False) == ['impedance']
+    assert bringup.parse_nodes(' estimator,sim ', record=True) == ['sim', 'estimator', 'record']
+    for bad in ('', 'sim,planner', ','):
+        with pytest.raises(ValueError, match='subset of sim, estimator, impedance, record'):
+            bringup.parse_nodes(bad, record=False)
+    with pytest.raises(ValueError, match='needs --record'):
+        bringup.parse_nodes('sim,record', record=False)
+    assert bringup.main(['--nodes', 'sim,planner']) == 2
+    assert capsys.readouterr().err.count('\n') == 1
+
+
 def test_in_process_stops_after_the_sim_duration() -> None:
     started = time.monotonic()
     assert bringup.main(['--in-process', '--feedback', 'ft_sensor', '--duration', '0.3']) == 0

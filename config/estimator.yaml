@@ -54,6 +54,18 @@ ssarm_estimator:
     calibrating: false           # set true while the tool is free: ros2 param set ... true
     max_gap: 0.1                 # s: a larger stamp step restarts the filters
 
+    # --- contact (~/contact, ~/external_joint_torques; docs/ros.md) -------------------------
+    # Contact begins when |F| or any external joint torque exceeds its threshold and ends when
+    # all are below contact_release x theirs (each for contact_min_duration s).
+    contact_force_threshold: 5.0   # N, on the tool force estimate
+    contact_torque_threshold: []   # N m per joint (1 or n values); empty: contact_noise_multiple
+    #                                x the residual noise std that r_v + disturbance_variance
+    #                                predict through the low-pass, plus a slow joint's stiction
+    #                                band (the kalman's stiction model)
+    contact_noise_multiple: 8.0
+    contact_release: 0.5
+    contact_min_duration: 0.0      # s
+
     # --- node -------------------------------------------------------------------------------
     # The arm (docs/ros.md): the urdf file if set, else robot_description (URDF XML), else the
     # /robot_description topic (latched, as robot_state_publisher publishes it) waited for up

@@ -17,12 +17,18 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Header
+from std_msgs.msg import Bool, Header
 from std_srvs.srv import Trigger
 
-from ssarm_force_estimator.cdr import JointStateDecoder, MessageError, WrenchEncoder
+from ssarm_force_estimator.cdr import (
+    JointStateDecoder,
+    JointStateEncoder,
+    MessageError,
+    WrenchEncoder,
+)
 from ssarm_force_estimator.estimation import EstimatorConfig, make_estimator
 from ssarm_force_estimator.estimation.config import NODE_NAME
+from ssarm_force_estimator.estimation.contact import ContactDetector, stiction_band
 from ssarm_force_estimator.estimation.factory import warm_up
 from ssarm_force_estimator.model import RobotModel
 from ssarm_force_estimator.node_description import PARAMETERS as DESCRIPTION_PARAMETERS
@@ -77,6 +83,7 @@ RANGES = {'cutoff': (0.01, 1000.0), 'singular_threshold': (1e-6, 10.0),
           'tare_duration': (0.0, 60.0), 'calibration_duration': (0.0, 3600.0),
           'max_gap': (1e-4, 3600.0)}
 STATUS_PERIOD = 0.1      # s of stamp time between ~/status messages
+CONTACT_PERIOD = 0.1     # s of stamp time between ~/contact messages without a change
 WARN_PERIOD = 2.0        # s between repeated warnings of one kind
 QUEUE_DEPTH = 1000       # samples of /joint_states queued while a callback runs (1 s at 1 kHz)
 
@@ -156,6 +163,15 @@ class EstimatorNode(Node):
         # recorder on a busy machine): 1 s at 1 kHz.
         self._pub = self.create_publisher(WrenchStamped, self.config.output_topic, QUEUE_DEPTH)
         self._status_pub = self.create_publisher(DiagnosticStatus, '~/status', 10)
+        # The external joint torques (effort; position and velocity: the input's) of every
+        # sample, and contact on every change and every CONTACT_PERIOD of stamp time.
+        self._torque_pub = self.create_publisher(JointState, '~/external_joint_torques',
+                                                 QUEUE_DEPTH)
+        self._contact_pub = self.create_publisher(Bool, '~/contact', 10)
+        self._torque_encoder: JointStateEncoder | None = None
+        self._detector: ContactDetector | None = None
+        self._contact: bool | None = None
+        self._last_contact = -math.inf
         # Tare, calibrating on/off and start (a new estimator, e.g. once the arm is known),
         # stamped with the last sample taken before they took effect, so that an offline re-run
         # of a recording (ssarm_evaluate) applies them alike (docs/bags.md).
@@ -178,6 +194,8 @@ class EstimatorNode(Node):
         """Run on this arm from now on (ValueError if the parameters do not fit it)."""
         estimator = make_estimator(model, self.config)
         warm_up(model, self.config)   # compiled kernels ready before the first sample
+        self._detector = self._contact_detector(self.config, estimator)
+        self._torque_encoder = JointStateEncoder(tuple(model.joint_names))
         self.model, self.estimator = model, estimator
         self._index_cache.clear()
         if self.received:   # samples came before: the estimate starts after the last of them
@@ -207,6 +225,8 @@ class EstimatorNode(Node):
             model = self.model
             links = (config.urdf, config.base_link, config.tip_link)
             changed = {p.name for p in parameters}
+            if self.model is not None:   # contact thresholds of the chain: checked first
+                ContactDetector.from_config(config, self.model.n)
             if self.estimator is None:   # still waiting for the arm: remember what to build
                 self._description.set_links(*links)
             elif links != (self.config.urdf, self.config.base_link, self.config.tip_link):
@@ -231,6 +251,9 @@ class EstimatorNode(Node):
                 self.model, self.estimator = model, estimator
                 self._index_cache.clear()
                 self._description.set_links(*links)
+            if self.estimator is not None:   # thresholds, or the stiction band of a new fit
+                self._detector = self._contact_detector(config, self.estimator)
+                self._torque_encoder = JointStateEncoder(tuple(self.model.joint_names))
             self.config = config
             self._frame_id = config.base_link if config.frame == 'base' else config.tip_link
             self._encoder = WrenchEncoder(self._frame_id)
@@ -313,11 +336,40 @@ class EstimatorNode(Node):
                               reset=True)
         self._pub.publish(self._encoder.encode(sec, nanosec, wrench))
         self.published += 1
+        self._publish_contact(stamp, sec, nanosec, estimate, wrench, position, velocity)
         self._latency.add(time.perf_counter() - started)
         if stamp - self._last_status >= STATUS_PERIOD or estimate.valid != self._last_valid \
                 or stamp < self._last_status:
             self._publish_status(estimate)
         return None
+
+    def _contact_detector(self, config: EstimatorConfig, estimator: Any) -> ContactDetector:
+        """The detector of `config` for `estimator`, in the current contact state."""
+        detector = ContactDetector.from_config(config, estimator.n, stiction_band(estimator))
+        if self._detector is not None:
+            detector.in_contact = self._detector.in_contact
+        return detector
+
+    def _publish_contact(self, stamp: float, sec: int, nanosec: int, estimate: Any,
+                         wrench: list[float], position: np.ndarray, velocity: np.ndarray
+                         ) -> None:
+        """Publish the external joint torques and, on a change or every 0.1 s, the contact."""
+        torque = estimate.joint_torque.tolist()
+        rates = velocity.tolist()
+        self._torque_pub.publish(self._torque_encoder.encode(sec, nanosec, position.tolist(),
+                                                             rates, torque))
+        flags = estimate.flags
+        if 'taring' in flags or 'calibrating' in flags:   # declared free: no contact
+            self._detector.reset()
+            contact = False
+        else:   # the wrench counts where it is valid (not near a singularity)
+            force = math.hypot(wrench[0], wrench[1], wrench[2]) if estimate.valid else 0.0
+            contact = self._detector.update(stamp, force, torque, rates)
+        if contact != self._contact or stamp - self._last_contact >= CONTACT_PERIOD \
+                or stamp < self._last_contact:
+            self._contact = contact
+            self._last_contact = stamp
+            self._contact_pub.publish(Bool(data=contact))
 
     def _skip(self, kind: str, message: str, reset: bool = False) -> None:
         self.skipped += 1

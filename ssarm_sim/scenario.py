@@ -22,11 +22,21 @@ A scenario is plain data (the same mapping for the built-ins and for YAML files)
 
 Forces are in newtons, `frame: base` is base_link, `frame: tool` is tool0 (rotating with it);
 the force acts at the tool0 origin, so it exerts no torque about it.
+
+A segment may act on another link instead, a contact anywhere on the arm (the F/T sensor at
+the tool does not see it: /ft_sensor/wrench stays the tool's wrench):
+
+        - {start: 4.0, end: 4.5, link: link_3, point: [0, 0, 0.15], kind: constant,
+           value: [0, 5, 0]}                   # 5 N push on the forearm, 15 cm along it
+
+`point` is in the link's frame (default its origin) and `frame: tool` then means that link's
+frame (rotating with it); `link: tool0` (the default) is the tool.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
+import dataclasses
 from dataclasses import dataclass
 import math
 from pathlib import Path
@@ -36,6 +46,7 @@ import numpy as np
 import yaml
 
 FRAMES = ('base', 'tool')
+TOOL_LINK = 'tool0'
 KINDS = ('constant', 'ramp', 'sine')
 
 
@@ -208,6 +219,8 @@ class ForceSegment:
     b: np.ndarray  # ramp: to; sine: amplitude
     frequency: float = 0.0
     phase: np.ndarray | None = None
+    link: str = TOOL_LINK          # the link it acts on
+    point: np.ndarray | None = None   # where, in the link's frame (None: its origin)
 
     def value(self, t: float) -> np.ndarray:
         """Return the segment's force at time t (inside [start, end))."""
@@ -224,11 +237,17 @@ class ForceProfile:
     """Scripted force on the tool: `at(t)` -> (force in base_link, force in tool0), each (3,)."""
 
     def __init__(self, segments: list[ForceSegment], period: float | None = None) -> None:
-        self.segments = segments
+        self.segments = [s for s in segments if s.link == TOOL_LINK]
+        self.link_segments = [s for s in segments if s.link != TOOL_LINK]
         self.period = period
 
+    @property
+    def links(self) -> tuple[str, ...]:
+        """Return the links other than the tool that segments act on."""
+        return tuple(dict.fromkeys(s.link for s in self.link_segments))
+
     def at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """Return the summed base-frame and tool-frame forces active at time t."""
+        """Return the summed base-frame and tool-frame forces on the tool active at time t."""
         if self.period:
             t = math.fmod(t, self.period)
         base = np.zeros(3)
@@ -241,9 +260,18 @@ class ForceProfile:
                     base += segment.value(t)
         return base, tool
 
+    def on_links(self, t: float) -> list[tuple[str, np.ndarray, bool, np.ndarray]]:
+        """Return the forces on other links active at t: (link, point, link frame?, force)."""
+        if not self.link_segments:
+            return []
+        if self.period:
+            t = math.fmod(t, self.period)
+        return [(s.link, s.point if s.point is not None else np.zeros(3), s.tool_frame,
+                 s.value(t)) for s in self.link_segments if s.start <= t < s.end]
+
     @property
     def empty(self) -> bool:
-        """True when the profile never applies any force."""
+        """True when the profile never applies any force to the tool."""
         return not self.segments
 
 
@@ -269,6 +297,13 @@ def parse_force(data: Mapping[str, Any] | None, where: str) -> ForceProfile:
         frame = item.get('frame', 'base')
         if frame not in FRAMES:
             raise ScenarioError(f'{here}: frame must be one of {FRAMES}, got {frame!r}')
+        link = item.get('link', TOOL_LINK)
+        if not isinstance(link, str) or not link:
+            raise ScenarioError(f'{here}: link must be a link name, got {link!r}')
+        point = _vector(item, 'point', 3, here, 0.0) if 'point' in item else None
+        if point is not None and link == TOOL_LINK:
+            raise ScenarioError(f'{here}: point is for a force on another link than the tool '
+                                f'(the tool force acts at the {TOOL_LINK} origin)')
         kind = item.get('kind')
         if kind == 'constant':
             segment = ForceSegment(start, end, frame == 'tool', kind,
@@ -286,6 +321,8 @@ def parse_force(data: Mapping[str, Any] | None, where: str) -> ForceProfile:
                                    _vector(item, 'phase', 3, here, 0.0))
         else:
             raise ScenarioError(f'{here}: kind must be one of {KINDS}, got {kind!r}')
+        if link != TOOL_LINK:
+            segment = dataclasses.replace(segment, link=link, point=point)
         segments.append(segment)
     return ForceProfile(segments, period)
 

@@ -3,7 +3,8 @@
 One `Simulator.step()` is one physics and servo period (dt, 1 ms by default):
 
 1. read the true link state (q, v) and the tool pose; sample the encoders;
-2. scripted force (base or tool frame) + table contact force at the tool0 origin;
+2. scripted force (base or tool frame) + table contact force at the tool0 origin; scripted
+   forces on other links (a contact on the arm: in the joint torques, not in the wrench);
 3. joint servo torque (PD + nominal-model gravity feed-forward, saturated at the URDF effort
    limits). Without backlash the servo torque is what the joint torque sensor (JTS) carries;
    with backlash the servo drives a motor inertia and the JTS carries the dead-zone shaft torque;
@@ -40,7 +41,7 @@ from ssarm_force_estimator.resources import default_urdf_path
 from ssarm_sim.config import NODE_ONLY_KEYS, SimConfig
 from ssarm_sim.contact import TableContact
 from ssarm_sim.disturbances import GaussianTorque, LuGre, dead_zone, lugre_predict
-from ssarm_sim.scenario import Scenario, load_scenario
+from ssarm_sim.scenario import Scenario, ScenarioError, load_scenario
 from ssarm_sim.true_model import true_urdf
 
 __all__ = ['NODE_ONLY_KEYS', 'SimConfig', 'SimStep', 'Simulator']
@@ -166,6 +167,10 @@ class Simulator:
             raise RuntimeError('cannot connect to PyBullet')
         self._clients.append(self._client)
         self._body, self._joints, self._tool = self._load(self._client, true_path)
+        self._link_index = {p.getJointInfo(self._body, j, physicsClientId=self._client)[12]
+                            .decode(): j
+                            for j in range(p.getNumJoints(self._body,
+                                                          physicsClientId=self._client))}
         self._nominal_client = -1
         if cfg.gravity_feedforward:
             self._nominal_client = p.connect(p.DIRECT)
@@ -222,6 +227,10 @@ class Simulator:
         self.rng = np.random.default_rng(cfg.seed)
         self.scenario = self._scenario_override or load_scenario(cfg.scenario, self.n)
         self.scenario.check_limits(self.lower, self.upper)
+        unknown = [link for link in self.scenario.force.links if link not in self._link_index]
+        if unknown:
+            raise ScenarioError(f'scenario {self.scenario.name!r}: force on unknown links '
+                                f'{unknown} (links: {sorted(self._link_index)})')
         self._k = 0
         self._held: tuple[np.ndarray, ...] | None = None   # the last step's torque and wrench
         q0 = np.array(self.scenario.initial_position, dtype=float)
@@ -390,6 +399,23 @@ class Simulator:
             jac = p.calculateJacobian(body, self._tool, [0.0, 0.0, 0.0], ql, zeros, zeros,
                                       physicsClientId=client)[0]
             external = np.array(jac).T @ force
+        # Scripted forces on other links (a contact on the arm): in the joint torques, not in
+        # the tool's wrench.
+        on_links = []
+        for name, point, link_frame, value in profile.on_links(t):
+            index = self._link_index[name]
+            state = p.getLinkState(body, index, computeForwardKinematics=1,
+                                   physicsClientId=client)
+            frame = np.array(p.getMatrixFromQuaternion(state[5])).reshape(3, 3)
+            world = np.array(state[4]) + frame @ point
+            f_link = cfg.force_scale * (frame @ value if link_frame else value)
+            # calculateJacobian takes the point about the link's centre of mass, in its frame.
+            com = np.array(p.getMatrixFromQuaternion(state[1])).reshape(3, 3)
+            local = com.T @ (world - np.array(state[0]))
+            jac = p.calculateJacobian(body, index, local.tolist(), ql, zeros, zeros,
+                                      physicsClientId=client)[0]
+            external = external + np.array(jac).T @ f_link
+            on_links.append((index, f_link, world))
         tau_gauss = self._gaussian.sample()
 
         # Servo: PD (+ nominal gravity), the damping part implicit.
@@ -437,6 +463,9 @@ class Simulator:
         if has_force:
             p.applyExternalForce(body, self._tool, force.tolist(), tool_position.tolist(),
                                  p.WORLD_FRAME, physicsClientId=client)
+        for index, f_link, world in on_links:
+            p.applyExternalForce(body, index, f_link.tolist(), world.tolist(), p.WORLD_FRAME,
+                                 physicsClientId=client)
         p.stepSimulation(physicsClientId=client)
         self._k += 1
 

@@ -54,6 +54,14 @@ class EstimatorConfig:
     stribeck_velocity: float = 0.05
     calibrating: bool = False
     max_gap: float = 0.1
+    # Contact detection (estimation/contact.py, docs/ros.md): hysteresis on |F| and on each
+    # external joint torque; empty contact_torque_threshold: contact_noise_multiple x the
+    # residual noise std the noise settings predict (plus the stiction band of a slow joint).
+    contact_force_threshold: float = 5.0
+    contact_torque_threshold: tuple[float, ...] = ()
+    contact_noise_multiple: float = 8.0
+    contact_release: float = 0.5
+    contact_min_duration: float = 0.0
     # Node-level settings (same flat namespace as the ROS parameters).
     urdf: str = ''
     robot_description: str = ''            # URDF XML; the arm's source order: docs/ros.md
@@ -90,6 +98,22 @@ class EstimatorConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f'{name} must be a positive finite number, got {value}')
+        for name in ('contact_force_threshold', 'contact_noise_multiple'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f'{name} must be a positive number, got {value}: a contact '
+                                 f'threshold of zero or less would report contact always')
+        if not all(math.isfinite(v) and v > 0.0 for v in self.contact_torque_threshold):
+            raise ValueError(f'contact_torque_threshold must be positive numbers (N m, 1 or n '
+                             f'values; empty: from the noise settings), got '
+                             f'{list(self.contact_torque_threshold)}: a threshold of zero or '
+                             f'less would report contact always')
+        if not 0.0 < self.contact_release <= 1.0:
+            raise ValueError(f'contact_release must be in (0, 1] (the fraction of a threshold '
+                             f'below which a contact ends), got {self.contact_release}')
+        if not (math.isfinite(self.contact_min_duration) and self.contact_min_duration >= 0.0):
+            raise ValueError(f'contact_min_duration must be >= 0 s, got '
+                             f'{self.contact_min_duration}')
         if self.filter_order not in (1, 2):
             raise ValueError(f'filter_order must be 1 or 2, got {self.filter_order}')
         for name in ('tare_duration', 'calibration_duration', 'calibration_ridge',

@@ -38,6 +38,7 @@ class Estimator:
     """
 
     form = 'acceleration'
+    _torques_out: np.ndarray | None = None   # update_batch's joint_torques rows of a run
 
     def __init__(self, model: RobotModel, config: EstimatorConfig) -> None:
         self.model = model
@@ -181,16 +182,20 @@ class Estimator:
         # Invalid while calibrating or taring (the window's flag) and near a singularity.
         valid = not (self._last_in_window or self._last_singular)
         return Estimate(stamp=stamp, wrench=wrench, valid=valid, covariance=cov,
+                        joint_torque=self._last_raw - self.r_tare,
                         estimated=self.estimated.copy(), frame=self.config.frame,
                         flags=tuple(flags))
 
     def update_batch(self, stamps: np.ndarray, q: np.ndarray, qd: np.ndarray,
-                     effort: np.ndarray) -> np.ndarray:
+                     effort: np.ndarray, joint_torques: np.ndarray | None = None
+                     ) -> np.ndarray:
         """Process N samples; return the wrenches (N, 6), the same as looping `update`.
 
         Rows `update` would reject (non-finite values, repeated stamps) are skipped and keep
         the previous output; a stamp going backwards resets, a gap above max_gap restarts the
-        filters. Runs between such events are computed vectorised.
+        filters. Runs between such events are computed vectorised. `joint_torques`, an (N, n)
+        array, receives `Estimate.joint_torque` of every row (the method's fused kernel, which
+        returns only the last, is then not used: slower, the same values).
         """
         stamps = np.asarray(stamps, dtype=float).reshape(-1)
         q, qd, effort = (np.asarray(v, dtype=float) for v in (q, qd, effort))
@@ -201,16 +206,15 @@ class Estimator:
         good = np.flatnonzero(ok)
         i = 0
         while i < count:
-            if not ok[i]:
+            if not ok[i] or (self._last_stamp is not None and stamps[i] == self._last_stamp):
                 out[i] = self._last_wrench
+                if joint_torques is not None:
+                    joint_torques[i] = (0.0 if self._last_raw is None
+                                        else self._last_raw - self.r_tare)
                 i += 1
                 continue
             stamp = stamps[i]
             if self._last_stamp is not None:
-                if stamp == self._last_stamp:
-                    out[i] = self._last_wrench
-                    i += 1
-                    continue
                 if stamp < self._last_stamp:
                     self.reset()
                 elif stamp - self._last_stamp > self.config.max_gap:
@@ -225,8 +229,12 @@ class Estimator:
                 breaks = ~contiguous[1:] | (steps <= 0.0) | (steps > self.config.max_gap)
                 stop = np.flatnonzero(breaks)
                 j = int(rows[stop[0]]) + 1 if stop.size else int(rows[-1]) + 1
-            out[i:j] = self._run(stamps[i:j], self._steps(stamps[i:j]), q[i:j], qd[i:j],
-                                 effort[i:j])
+            self._torques_out = None if joint_torques is None else joint_torques[i:j]
+            try:
+                out[i:j] = self._run(stamps[i:j], self._steps(stamps[i:j]), q[i:j], qd[i:j],
+                                     effort[i:j])
+            finally:
+                self._torques_out = None
             i = j
         return out
 
@@ -306,10 +314,15 @@ class Estimator:
 
     def _run(self, stamps: np.ndarray, dt: np.ndarray, q: np.ndarray, qd: np.ndarray,
              tau: np.ndarray) -> np.ndarray:
-        """Process a run of good samples with increasing stamps (no gap, no reset inside)."""
+        """Process a run of good samples with increasing stamps (no gap, no reset inside).
+
+        `_torques_out` (count, n), if set (update_batch), receives each row's tared low-passed
+        residual.
+        """
         count = stamps.shape[0]
+        torques = self._torques_out
         if (self._window is None and not self.calibrating and self.r_tare is not None
-                and not self._pending_instant_tare):
+                and not self._pending_instant_tare and torques is None):
             fused = self._steady_run(dt, q, qd, tau)
             if fused is not None:   # the method's steady running in one compiled call
                 wrench, singular, last_raw = fused
@@ -342,6 +355,8 @@ class Estimator:
                 self._last_in_window = ''
             if stop > k:
                 rho = raw[k:stop] - self.r_tare
+                if torques is not None:
+                    torques[k:stop] = rho
                 f, s = self._forces(sig, rho, k, stop)
                 forces[k:stop] = f
                 singular[k:stop] = s

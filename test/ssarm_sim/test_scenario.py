@@ -102,3 +102,32 @@ def test_builtin_yaml_round_trips(tmp_path, name):
                            np.concatenate(original.force.at(t)))
         if original.trajectory is not None:
             assert np.allclose(again.trajectory.sample(t)[0], original.trajectory.sample(t)[0])
+
+
+def test_a_force_segment_on_another_link():
+    data = {'name': 'push', 'initial_position': [0.0, 0.0, -0.5, -1.3], 'force': {'segments': [
+        {'start': 1.0, 'end': 1.5, 'link': 'link_3', 'point': [0, 0, 0.15], 'frame': 'tool',
+         'kind': 'constant', 'value': [0, 5, 0]},
+        {'start': 0.0, 'end': 2.0, 'kind': 'constant', 'value': [1, 0, 0]}]}}
+    scenario = parse_scenario(data, 4)
+    force = scenario.force
+    assert force.links == ('link_3',)
+    base, tool = force.at(1.2)          # the tool's force only
+    assert base.tolist() == [1.0, 0.0, 0.0] and not tool.any()
+    assert force.on_links(0.5) == []
+    [(link, point, link_frame, value)] = force.on_links(1.2)
+    assert link == 'link_3' and point.tolist() == [0.0, 0.0, 0.15] and link_frame
+    assert value.tolist() == [0.0, 5.0, 0.0]
+
+
+@pytest.mark.parametrize(('segment', 'reason'), [
+    ({'link': '', 'kind': 'constant', 'value': [0, 0, 1]}, 'link must be a link name'),
+    ({'point': [0, 0, 0.1], 'kind': 'constant', 'value': [0, 0, 1]}, 'point is for a force'),
+    ({'link': 'link_3', 'point': [0, 0], 'kind': 'constant', 'value': [0, 0, 1]},
+     "'point' must be 3 finite numbers"),
+])
+def test_bad_link_force_segments_are_refused(segment, reason):
+    data = {'name': 'bad', 'initial_position': [0.0, 0.0, -0.5, -1.3],
+            'force': {'segments': [{'start': 0.0, 'end': 1.0, **segment}]}}
+    with pytest.raises(ScenarioError, match=reason):
+        parse_scenario(data, 4)

@@ -78,6 +78,44 @@ def test_static_force_changes_effort_by_jacobian_transpose():
     assert np.allclose(change, expected, atol=2e-3)
 
 
+def test_force_on_a_link_changes_effort_by_that_point_s_jacobian_not_the_wrench():
+    # 5 N on the forearm (link_3), 15 cm along it, in its own frame: the joints up to it feel
+    # J_c^T F, joint_4 nothing; the F/T sensor at the tool (the wrench) sees nothing.
+    from ssarm_force_estimator.model import RobotModel
+    from ssarm_force_estimator.resources import default_urdf_path
+
+    force, point = np.array([0.0, 5.0, -2.0]), np.array([0.0, 0.0, 0.15])
+    pose = [0.3, 0.2, -0.8, -0.8]
+    segments = [{'start': 0.4, 'end': 10.0, 'link': 'link_3', 'point': point.tolist(),
+                 'frame': 'tool', 'kind': 'constant', 'value': force.tolist()}]
+    with Simulator(SimConfig.from_dict(QUIET), hold_scenario(pose, segments)) as sim:
+        steps = sim.run(900)
+        gravity = sim.true_model.gravity_torques
+        before, after = steps[300], steps[-1]
+    forearm = RobotModel.from_urdf(default_urdf_path(), 'base_link', 'link_3')
+    q3 = after.q_true[:3]
+    pose3 = forearm.fk(q3)
+    jac = forearm.jacobian(q3)
+    lever = pose3[:3, :3] @ point
+    linear = jac[:3] - np.cross(lever, jac[3:].T).T      # v_c = v_o + w x lever
+    world_force = pose3[:3, :3] @ force
+    expected = np.zeros(4)
+    expected[:3] = -linear.T @ world_force
+    expected += gravity(after.q_true) - gravity(before.q_true)
+    assert np.allclose(after.wrench, 0.0) and np.allclose(before.wrench, 0.0)
+    assert np.max(np.abs(after.qd_true)) < 1e-3
+    change = after.effort - before.effort
+    assert np.abs(expected[:3]).max() > 0.5
+    assert np.allclose(change, expected, atol=5e-3)
+
+
+def test_force_on_an_unknown_link_is_refused():
+    segments = [{'start': 0.0, 'end': 1.0, 'link': 'link_9', 'kind': 'constant',
+                 'value': [0.0, 0.0, 1.0]}]
+    with pytest.raises(ValueError, match="unknown links \\['link_9'\\]"):
+        Simulator(SimConfig.from_dict(QUIET), hold_scenario([0.3, 0.2, -0.8, -0.8], segments))
+
+
 def test_tool_frame_force_rotates_with_the_tool():
     pose = [0.3, 0.2, -0.8, -0.8]
     segments = [{'start': 0.0, 'end': 1.0, 'frame': 'tool', 'kind': 'constant',

@@ -1,0 +1,142 @@
+"""Contact detection core: hysteresis, thresholds from the noise settings, the stiction band."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from ssarm_force_estimator.estimation import EstimatorConfig, make_estimator
+from ssarm_force_estimator.estimation.contact import (
+    ContactDetector,
+    residual_noise_std,
+    stiction_band,
+    torque_thresholds,
+)
+
+
+def test_hysteresis_on_the_joint_torques_and_on_the_force() -> None:
+    detector = ContactDetector(5.0, [1.0, 2.0], release=0.5)
+    assert not detector.update(0.000, 0.0, [0.9, -1.9])         # below both thresholds
+    assert detector.update(0.001, 0.0, [0.0, -2.1])             # one joint above: contact
+    assert detector.update(0.002, 0.0, [0.6, 0.0])              # above release (0.5): holds
+    assert detector.update(0.003, 3.0, [0.0, 0.0])              # |F| above 2.5: holds
+    assert not detector.update(0.004, 2.4, [0.4, -0.9])         # all below release: ends
+    assert detector.update(0.005, 5.1, [0.0, 0.0])              # the force alone starts one
+    detector.reset()
+    assert not detector.in_contact
+
+
+def test_min_duration_ignores_short_bursts() -> None:
+    detector = ContactDetector(5.0, [1.0], release=0.5, min_duration=0.005)
+    stamps = np.arange(20) * 1e-3
+    burst = np.where((stamps >= 0.002) & (stamps < 0.006), 2.0, 0.0)   # 4 ms
+    assert not detector.update_batch(stamps, np.zeros(20), burst[:, None]).any()
+    push = np.where(stamps >= 0.002, 2.0, 0.0)
+    flags = detector.update_batch(stamps, np.zeros(20), push[:, None])
+    assert flags.argmax() == 7                 # 5 ms after it began (2 ms)
+
+
+def test_batch_equals_one_sample_at_a_time() -> None:
+    rng = np.random.default_rng(0)
+    stamps = np.arange(2000) * 1e-3
+    force = np.abs(rng.normal(0.0, 2.0, 2000))
+    torque = rng.normal(0.0, 0.6, (2000, 3))
+    qd = rng.normal(0.0, 0.1, (2000, 3))
+    make = lambda: ContactDetector(4.0, [1.0, 1.2, 0.8], 0.6, 0.002, [0.5, 0.0, 0.3])  # noqa: E731
+    one = make()
+    expected = [one.update(t, f, tau, v)
+                for t, f, tau, v in zip(stamps, force, torque, qd, strict=True)]
+    assert make().update_batch(stamps, force, torque, qd).tolist() == expected
+    assert 0 < sum(expected) < 2000
+
+
+def test_a_slow_joint_gets_its_stiction_band_on_top() -> None:
+    detector = ContactDetector(5.0, [0.5], release=0.5, stiction=[1.0], stribeck_velocity=0.05)
+    assert not detector.update(0.0, 0.0, [1.2], [0.0])     # stuck: 0.5 + 1.0 = 1.5 N m
+    assert detector.update(0.001, 0.0, [1.2], [0.5])       # sliding: the band has faded
+
+
+@pytest.mark.parametrize(('kwargs', 'reason'), [
+    ({'contact_force_threshold': 0.0}, 'contact_force_threshold must be a positive'),
+    ({'contact_force_threshold': -1.0}, 'contact_force_threshold must be a positive'),
+    ({'contact_torque_threshold': (0.5, 0.0)}, 'contact_torque_threshold must be positive'),
+    ({'contact_noise_multiple': 0.0}, 'contact_noise_multiple must be a positive'),
+    ({'contact_release': 1.5}, 'contact_release must be in'),
+    ({'contact_min_duration': -0.1}, 'contact_min_duration'),
+])
+def test_non_positive_thresholds_are_rejected_with_the_reason(kwargs, reason) -> None:
+    with pytest.raises(ValueError, match=reason):
+        EstimatorConfig(**kwargs)
+
+
+def test_detector_checks_its_own_arguments() -> None:
+    with pytest.raises(ValueError, match='contact_force_threshold'):
+        ContactDetector(0.0, [1.0])
+    with pytest.raises(ValueError, match='contact_torque_threshold'):
+        ContactDetector(1.0, [1.0, -1.0])
+    with pytest.raises(ValueError, match='1 or 3 values'):
+        ContactDetector.from_config(EstimatorConfig(contact_torque_threshold=(1.0, 2.0)), 3)
+
+
+def test_default_thresholds_scale_with_the_noise_settings() -> None:
+    config = EstimatorConfig()
+    base = torque_thresholds(config, 4)
+    assert np.allclose(base, config.contact_noise_multiple * residual_noise_std(config, 4))
+    noisier = config.replace(r_v=[4.0 * config.r_v[0]],
+                             disturbance_variance=[4.0 * config.disturbance_variance[0]])
+    assert np.allclose(torque_thresholds(noisier, 4), 2.0 * base)
+    # A wider low-pass lets more noise through: higher thresholds.
+    assert np.all(torque_thresholds(config.replace(cutoff=80.0), 4) > base)
+    given = config.replace(contact_torque_threshold=[0.3, 0.4, 0.5, 0.6])
+    assert torque_thresholds(given, 4).tolist() == [0.3, 0.4, 0.5, 0.6]
+
+
+def test_stiction_band_comes_from_the_kalman_stiction_model(nominal) -> None:
+    config = EstimatorConfig(stiction_torque=(0.4,))
+    assert np.allclose(stiction_band(make_estimator(nominal, config)), 0.4)
+    sise = make_estimator(nominal, config.replace(method='sise'))
+    assert not stiction_band(sise).any()
+
+
+@pytest.mark.parametrize('method', ['kalman', 'sise', 'momentum_observer'])
+def test_joint_torque_of_update_equals_update_batch(nominal, method, synth) -> None:
+    # The node's per-sample path (Estimate.joint_torque, the fused kernel for kalman) and the
+    # batch path (joint_torques=, the general path) give the same external joint torques.
+    center = np.array([0.0, 0.5, -1.2, -1.0])
+    t, q, qd, qdd = synth.sines(nominal.n, 1.0, speed=2.0, center=center)
+    d = synth.simulate(nominal, synth.perturbed(nominal), t, q, qd, qdd,
+                       synth.force_profile(t, 0.3), jts_noise=0.05, velocity_noise=0.001)
+    effort = d.effort.copy()
+    effort[400, 1] = np.nan                      # a bad row: skipped, keeps the last value
+    config = EstimatorConfig(method=method, calibration='startup', calibration_duration=0.2,
+                             tare_duration=0.05)
+    loop = make_estimator(nominal, config)
+    expected = []
+    for k in range(len(t)):
+        try:
+            expected.append(loop.update(d.t[k], d.q[k], d.qd[k], effort[k]).joint_torque)
+        except ValueError:
+            expected.append(expected[-1])
+    batch = make_estimator(nominal, config)
+    got = np.zeros((len(t), nominal.n))
+    cuts = [0, 1, 230, 401, 777, len(t)]
+    for a, b in itertools.pairwise(cuts):
+        batch.update_batch(d.t[a:b], d.q[a:b], d.qd[a:b], effort[a:b], joint_torques=got[a:b])
+    assert np.allclose(got, np.array(expected), atol=1e-9)
+    assert np.all(np.isfinite(got))
+
+
+def test_joint_torque_is_the_external_torque_j_transpose_f(nominal) -> None:
+    # A static force on the tool: after the tare the joint torque is J^T F, the wrench F.
+    q = np.array([0.3, 0.8, -1.4, -1.2])
+    gravity = nominal.gravity_torques(q)
+    force = np.array([3.0, -2.0, -6.0])
+    expected = nominal.jacobian(q)[:3].T @ force
+    est = make_estimator(nominal, EstimatorConfig(method='sise', tare_duration=0.05))
+    for k in range(600):
+        estimate = est.update(k * 1e-3, q, np.zeros(4), gravity if k < 100
+                              else gravity - expected)
+    assert np.allclose(estimate.joint_torque, expected, atol=1e-6)
+    assert np.allclose(estimate.wrench[:3], force, atol=1e-6)

@@ -373,7 +373,7 @@ def main(args: list[str] | None = None) -> int:
             ready = _wait_until(executor, lambda: recorder_ready(watch.node), stop, children)
             if not ready and stop.signal is None and children[-1][1].poll() is None:
                 raise RuntimeError('ssarm_record did not subscribe to its topics within 20 s')
-            if ready:
+            if ready and 'estimator' in chosen:   # (its parameters are known only here)
                 estimator = next(spec for spec in all_specs if spec.name == 'ssarm_estimator')
                 write_params_file(estimator, ns.record / ESTIMATOR_PARAMS)
         if stop.signal is not None or any(process.poll() is not None for _, process in children):

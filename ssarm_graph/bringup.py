@@ -6,6 +6,14 @@ simulator runs the `wiping` scenario in lockstep as fast as the loop allows (rea
 so a run takes as long as the computation, not the wall clock. Ctrl-C / SIGTERM stop every child
 (SIGINT, then SIGTERM, then SIGKILL, each by PID); the exit status is non-zero if a child dies on
 its own. `--duration` stops after that much sim time (watched on /clock).
+
+`--sim-params-file` / `--estimator-params-file` / `--impedance-params-file FILE` (repeatable)
+are read after the node's config/*.yaml (`--sim-params-file config/case_b.yaml`: case B).
+`--nodes` starts a subset of sim, estimator, impedance, record (the rest runs elsewhere, e.g. on
+another machine: README, "Two machines"). `--record BAG` starts ssarm_record first, subscribed
+to the task's topics by type, and the simulator waits for it, so the bag starts at the first
+step; the estimator's merged parameters go into the bag folder for ssarm_evaluate
+(docs/bags.md).
 """
 
 from __future__ import annotations

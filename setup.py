@@ -17,6 +17,7 @@ CONSOLE_SCRIPTS = [
     'ssarm_record = ssarm_force_estimator.tools.record:main',
     'ssarm_replay = ssarm_force_estimator.tools.replay:main',
     'ssarm_evaluate = ssarm_force_estimator.tools.evaluate:main',
+    'ssarm_calibrate = ssarm_force_estimator.tools.calibrate:main',
 ]
 
 setup(

@@ -5,6 +5,7 @@ from __future__ import annotations
 import bisect
 import itertools
 import math
+import os
 import sys
 import time
 from typing import Any
@@ -27,6 +28,11 @@ from ssarm_force_estimator.cdr import (
     WrenchEncoder,
 )
 from ssarm_force_estimator.estimation import EstimatorConfig, make_estimator
+from ssarm_force_estimator.estimation.calibration_file import (
+    apply_calibration_file,
+    calibration_parameters,
+    write_calibration_file,
+)
 from ssarm_force_estimator.estimation.config import NODE_NAME
 from ssarm_force_estimator.estimation.contact import ContactDetector, stiction_band
 from ssarm_force_estimator.estimation.factory import warm_up
@@ -68,6 +74,14 @@ DESCRIPTIONS = {
     'coulomb_velocity': 'velocity scale of the smooth Coulomb sign tanh(qd / v), rad/s',
     'stribeck_velocity': 'Stribeck velocity of the calibration regressor, rad/s',
     'calibrating': 'true while the tool is known to be free: the model residual is learned',
+    'calibration_file': 'calibration loaded at start if it exists; ~/save_calibration writes '
+                        'what was learned there (docs/calibration.md)',
+    'calibration_theta': 'saved model correction of calibration_terms (ssarm_calibrate)',
+    'calibration_tare': 'saved tare of the residual, N m per joint (ssarm_calibrate)',
+    'calibration_joints': 'joints the saved calibration belongs to',
+    'calibration_model': 'fingerprint of the nominal chain the saved calibration belongs to',
+    'learn_disturbance_noise': 'a free-motion calibration measures disturbance_variance '
+                               '(kalman)',
     'max_gap': 'a stamp step above this restarts the filters (s)',
     'urdf': 'URDF file of the arm (empty: robot_description, docs/ros.md)',
     **{name: text for name, (_, text) in DESCRIPTION_PARAMETERS.items()},
@@ -137,7 +151,9 @@ class EstimatorNode(Node):
         defaults = EstimatorConfig().to_dict()
         for key, value in defaults.items():
             if isinstance(value, list) and not value:
-                self.declare_parameter(key, Parameter.Type.DOUBLE_ARRAY,
+                self.declare_parameter(key, Parameter.Type.STRING_ARRAY
+                                       if key == 'calibration_joints'
+                                       else Parameter.Type.DOUBLE_ARRAY,
                                        _descriptor(key, value))
             else:
                 self.declare_parameter(key, value, _descriptor(key, value))
@@ -184,6 +200,8 @@ class EstimatorNode(Node):
         self._sub = self.create_subscription(JointState, self.config.input_topic,
                                              self._on_joint_state, qos, raw=True)
         self._tare_srv = self.create_service(Trigger, '~/tare', self._on_tare)
+        self._save_srv = self.create_service(Trigger, '~/save_calibration',
+                                             self._on_save_calibration)
         self._frame_id = (self.config.base_link if self.config.frame == 'base'
                           else self.config.tip_link)
         self._encoder = WrenchEncoder(self._frame_id)
@@ -192,7 +210,7 @@ class EstimatorNode(Node):
 
     def _use_model(self, model: RobotModel, source: str) -> None:
         """Run on this arm from now on (ValueError if the parameters do not fit it)."""
-        estimator = make_estimator(model, self.config)
+        estimator = make_estimator(model, self._calibrated_config(model))
         warm_up(model, self.config)   # compiled kernels ready before the first sample
         self._detector = self._contact_detector(self.config, estimator)
         self._torque_encoder = JointStateEncoder(tuple(model.joint_names))
@@ -403,6 +421,42 @@ class EstimatorNode(Node):
         event = Header(frame_id=kind)
         event.stamp.sec, event.stamp.nanosec = self._sample_stamp
         self._events_pub.publish(event)
+
+    def _calibrated_config(self, model: RobotModel) -> EstimatorConfig:
+        """The config with the `calibration_file` applied if it exists (ValueError if refused)."""
+        path = self.config.calibration_file
+        if not path:
+            return self.config
+        if not os.path.exists(path):
+            self.get_logger().info(f'calibration_file {path} does not exist yet: nominal model '
+                                   f'until ~/save_calibration writes it')
+            return self.config
+        config = apply_calibration_file(path, self.config, model)   # refused: ValueError
+        self.get_logger().info(f'calibration loaded from {path}')
+        return config
+
+    def _on_save_calibration(self, request: Trigger.Request, response: Trigger.Response
+                             ) -> Trigger.Response:
+        """Write what the estimator learned (model correction, tare, noise) to calibration_file."""
+        path = self.config.calibration_file
+        response.success = False
+        if not path:
+            response.message = 'calibration_file is not set: nowhere to save the calibration'
+        elif self.estimator is None:
+            response.message = f'no arm model yet (waiting for {DESCRIPTION_TOPIC})'
+        else:
+            try:
+                write_calibration_file(path, calibration_parameters(self.estimator),
+                                       'Saved by the ssarm_estimator node (~/save_calibration).')
+                response.success = True
+                response.message = f'calibration saved to {path}'
+            except ValueError as exc:
+                response.message = f'calibration not saved: {exc}'
+        if response.success:
+            self.get_logger().info(response.message)
+        else:
+            self.get_logger().warning(response.message)
+        return response
 
     def _on_tare(self, request: Trigger.Request, response: Trigger.Response
                  ) -> Trigger.Response:

@@ -29,6 +29,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+import hashlib
+from typing import Any
 
 import numpy as np
 
@@ -443,15 +445,21 @@ class CalibrationFit:
                 scales: np.ndarray, lam: float, lower: np.ndarray, upper: np.ndarray,
                 refused: str, min_eig: float) -> FitReport:
         a, _, _ = self._scaled(total, weights, scales)
+        # Conditioning of what was fitted: the largest eigenvalue of the prior-scaled normal
+        # matrix over the smallest one the fit resolved (the prior weight bounds it below).
         values = np.maximum(np.linalg.eigvalsh(0.5 * (a + a.T)), 0.0)
-        condition = float(values[-1] / values[0]) if values[0] > 0.0 else float('inf')
+        kept = values[values > lam] if np.isfinite(lam) else values[:0]
+        condition = float(values[-1] / kept[0]) if kept.size else float('inf')
         if np.isfinite(lam):
             resolution = np.diag(np.linalg.solve(a + lam * np.eye(self.size), a)).copy()
         else:
             resolution = np.zeros(self.size)
         names = self.regressor.parameter_names()
-        tolerance = 1e-9 * np.maximum(np.abs(lower), 1.0)
-        bound = (np.abs(theta - lower) <= tolerance) | (np.abs(theta - upper) <= tolerance)
+        bound = np.zeros(self.size, dtype=bool)
+        for limit in (lower, upper):
+            finite = np.isfinite(limit)
+            bound[finite] |= np.abs(theta[finite] - limit[finite]) <= 1e-9 * np.maximum(
+                np.abs(limit[finite]), 1.0)
         return FitReport(
             names=names, theta=theta.copy(), rms_before=np.sqrt(total.square / total.count),
             rms_after=np.sqrt(self._residual_var(total, theta)),
@@ -505,3 +513,32 @@ def check_configurations(model: RobotModel, count: int = CHECK_CONFIGURATIONS,
     q = rng.uniform(lower, upper, (count, model.n))
     q[0] = np.clip(0.0, lower, upper)
     return q
+
+
+def model_fingerprint(model: RobotModel) -> str:
+    """Return a short hash of the chain: joint names, geometry and nominal inertials."""
+    digest = hashlib.sha256()
+    digest.update('\n'.join(model.joint_names).encode())
+    for values in (model.offsets, model.tip_offset, model.axes, model.prismatic, model.masses,
+                   model.coms, model.inertias):
+        rounded = np.round(np.asarray(values, dtype=float), 9) + 0.0   # no -0.0
+        digest.update(rounded.tobytes())
+    return 'chain-sha256:' + digest.hexdigest()[:16]
+
+
+def check_saved(model: RobotModel, config: Any, size: int) -> None:
+    """Raise ValueError unless the config's saved calibration belongs to this chain."""
+    joints = tuple(config.calibration_joints)
+    if joints != model.joint_names:
+        raise ValueError(f'the calibration is for joints {list(joints)}, the chain has '
+                         f'{list(model.joint_names)}')
+    fingerprint = model_fingerprint(model)
+    if config.calibration_model != fingerprint:
+        raise ValueError(f'the calibration is for model {config.calibration_model}, this URDF '
+                         f'chain is {fingerprint} (another URDF or other inertials)')
+    if len(config.calibration_theta) != size:
+        raise ValueError(f'calibration_theta has {len(config.calibration_theta)} values, '
+                         f'calibration_terms {list(config.calibration_terms)} need {size}')
+    if len(config.calibration_tare) != model.n:
+        raise ValueError(f'calibration_tare has {len(config.calibration_tare)} values, the chain '
+                         f'has {model.n} joints')

@@ -62,6 +62,14 @@ class EstimatorConfig:
     contact_noise_multiple: float = 8.0
     contact_release: float = 0.5
     contact_min_duration: float = 0.0
+    # A saved calibration (ssarm_calibrate, ~/save_calibration; estimation/calibration_file.py):
+    # theta of calibration_terms, the tare, and the chain it belongs to.
+    calibration_file: str = ''          # node: loaded at start, written by ~/save_calibration
+    calibration_theta: tuple[float, ...] = ()
+    calibration_tare: tuple[float, ...] = ()
+    calibration_joints: tuple[str, ...] = ()
+    calibration_model: str = ''         # fingerprint of the nominal chain (calibration_file)
+    learn_disturbance_noise: bool = True
     # Node-level settings (same flat namespace as the ROS parameters).
     urdf: str = ''
     robot_description: str = ''            # URDF XML; the arm's source order: docs/ros.md
@@ -125,6 +133,13 @@ class EstimatorConfig:
         if unknown:
             raise ValueError(f'calibration_terms: unknown {unknown}, '
                              f'known {list(CALIBRATION_TERMS)}')
+        values = self.calibration_theta + self.calibration_tare
+        if not all(math.isfinite(v) for v in values):
+            raise ValueError('calibration_theta and calibration_tare must be finite numbers')
+        if self.calibration_theta and not (self.calibration_joints and self.calibration_model
+                                           and self.calibration_tare):
+            raise ValueError('calibration_theta needs calibration_tare, calibration_joints and '
+                             'calibration_model (a file written by ssarm_calibrate)')
         for name in ('base_link', 'tip_link', 'input_topic', 'output_topic'):
             if not getattr(self, name):
                 raise ValueError(f'{name} must not be empty')
@@ -210,6 +225,10 @@ def _coerce(key: str, value: Any, default: Any) -> Any:
         return value
     if isinstance(default, tuple):
         items = list(value) if isinstance(value, list | tuple) else [value]
+        if key == 'calibration_joints':
+            if not all(isinstance(v, str) for v in items):
+                raise ValueError(f'{key} must be a list of strings, got {value!r}')
+            return tuple(items)
         if key in ('calibration_terms', 'components'):
             if not all(isinstance(v, str) for v in items):
                 raise ValueError(f'{key} must be a list of strings, got {value!r}')

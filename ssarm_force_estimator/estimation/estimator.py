@@ -10,6 +10,7 @@ from ssarm_force_estimator.estimation.calibration import (
     CalibrationFit,
     Regressor,
     check_configurations,
+    check_saved,
 )
 from ssarm_force_estimator.estimation.compensation import ResidualPipeline, Signals
 from ssarm_force_estimator.estimation.config import EstimatorConfig, component_indices
@@ -61,7 +62,8 @@ class Estimator:
         self.estimated[list(self.indices)] = True
         self._cov_index = np.ix_(self.indices, self.indices)
         self._zeros = np.zeros(3 * n)   # the finiteness test of one sample (`update`)
-        calibrating = config.calibration != 'off' or config.calibrating
+        calibrating = (config.calibration != 'off' or config.calibrating
+                       or bool(config.calibration_theta))
         self.regressor = (Regressor(model, config.calibration_terms, config.coulomb_velocity,
                                     config.stribeck_velocity)
                           if calibrating and config.calibration_terms else None)
@@ -72,7 +74,30 @@ class Estimator:
                                   self._check_mass_matrices if self.p else None)
         self.calibration_message = ''   # why the last fit was refused ('' if it was not)
         self.calibrating = config.calibrating
+        self._load_saved()
         self.reset()
+
+    def _load_saved(self) -> None:
+        """Start from a saved calibration (config.calibration_theta), checked; else ValueError."""
+        config = self.config
+        if not config.calibration_theta:
+            return
+        check_saved(self.model, config, self.p)
+        theta = np.array(config.calibration_theta, dtype=float)
+        lower, upper = self.regressor.bounds()
+        outside = [name for name, v, lo, hi in zip(self.regressor.parameter_names(), theta,
+                                                   lower, upper, strict=True)
+                   if not lo - 1e-9 <= v <= hi + 1e-9]
+        if outside:
+            raise ValueError(f'the calibration is not physical: {", ".join(outside)} outside '
+                             f'the bounds (negative mass or inertia)')
+        smallest = float(np.min(np.linalg.eigvalsh(self._check_mass_matrices(theta))))
+        if not smallest > 0.0:
+            raise ValueError(f'the calibration makes M(q) indefinite within the joint limits '
+                             f'(smallest eigenvalue {smallest:.3g})')
+        self.theta = theta
+        self.calibrated = True
+        self.r_tare = np.array(config.calibration_tare, dtype=float)
 
     def _check_mass_matrices(self, theta: np.ndarray) -> np.ndarray:
         """Return the residual's calibrated M(q) for theta at configurations within the limits."""

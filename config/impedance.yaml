@@ -55,12 +55,19 @@ ssarm_impedance:
       speed: 0.05          # m/s
 
     # --- admittance along the normal: M x'' + B x' + K x = F_n - F_d + u_i, u_i' = K_i (F_n - F_d)
+    # K = K_i = 0: the damper integrates the force error (no steady error), and the loop stays
+    # type 1; a spring with integral action makes it type 2, which hunts against joint stiction
+    # (docs/impedance.md, "Joint friction").
     admittance:
       mass: 1.0         # kg
-      damping: 400.0    # N s/m
-      stiffness: 100.0  # N/m
-      integral_gain: 5.0  # 1/s
+      damping: 300.0    # N s/m
+      stiffness: 0.0    # N/m
+      integral_gain: 0.0  # 1/s
       max_offset: 0.03  # m
+    # Servo tracking error along the normal (encoders), high-passed, fed back into the command.
+    tracking:
+      gain: 0.5           # 0: off
+      time_constant: 0.5  # s
     # What the gain check assumes of the inner loop (the sim's servo: ~60 rad/s, damping ~0.9).
     inner_loop:
       natural_frequency: 60.0  # rad/s

@@ -14,6 +14,14 @@ otherwise leave. The law is discretised at the control period with semi-implicit
 gains are accepted only if that discrete update, closed around a contact of stiffness k_e, a
 model of the inner position loop and the feedback delay, is stable (:func:`validate_gains`).
 
+Tracking correction (:class:`TrackingCorrection`): the servo's own error along the normal,
+measured by the encoders (reference sent last cycle minus the tool position of the measured
+joints), high-passed and added to the command with a gain. Joint friction holds a joint until
+its setpoint has moved by about stiction/kp; the correction moves the setpoint across that band
+as soon as the encoders show that the tool does not follow, without waiting for the force error
+(slow and, with an estimated force, noisy). The high-pass leaves steady offsets (gravity, the
+contact's push on the servo, backlash) alone. It is part of the loop that the check closes.
+
 Paper law (eq. 41): x_d = x_e + (F_d - F_ext) / k_e, a pure stiffness inversion without memory.
 """
 
@@ -33,9 +41,10 @@ class AdmittanceGains:
     """Gains of the normal-direction admittance (SI units)."""
 
     mass: float = 1.0              # M_d [kg]
-    damping: float = 400.0         # B_d [N s/m]
-    stiffness: float = 100.0       # K_d [N/m]
-    integral_gain: float = 5.0     # K_i [1/s]: u_i' = K_i (F_n - F_d)
+    damping: float = 300.0         # B_d [N s/m]
+    stiffness: float = 0.0         # K_d [N/m]; 0: the damper integrates the force error itself
+    integral_gain: float = 0.0     # K_i [1/s]: u_i' = K_i (F_n - F_d); with K_d = 0 it would
+    #                                make the loop type 2, which hunts against stiction
     max_offset: float = 0.03       # |x| limit [m]; the integral stops winding up at the limit
 
 
@@ -53,56 +62,103 @@ class InnerLoop:
     delay: int = 1                    # [samples]
 
 
+@dataclass(frozen=True)
+class TrackingCorrection:
+    """Feedback of the servo's measured tracking error along the normal (see the module text).
+
+    command = reference + gain * highpass(previous reference - measured tool position), the
+    high-pass a first-order one of `time_constant`. gain 0 turns it off.
+    """
+
+    gain: float = 0.5              # [-]
+    time_constant: float = 0.5     # [s]
+
+
+class TrackingFilter:
+    """The high-passed tracking error of :class:`TrackingCorrection`, one update per cycle."""
+
+    def __init__(self, correction: TrackingCorrection) -> None:
+        self.correction = correction
+        self.low: float | None = None   # low-passed tracking error [m]; None: restart
+
+    def reset(self) -> None:
+        """Restart: the next update begins at zero correction (bumpless)."""
+        self.low = None
+
+    def update(self, tracking_error: float, dt: float) -> float:
+        """Return the correction [m] to add to the command for this tracking error [m]."""
+        c = self.correction
+        if self.low is None:
+            self.low = tracking_error
+        elif c.time_constant > 0.0:
+            self.low += min(dt / c.time_constant, 1.0) * (tracking_error - self.low)
+        return c.gain * (tracking_error - self.low)
+
+
 def closed_loop_matrix(gains: AdmittanceGains, dt: float, environment_stiffness: float,
-                       inner: InnerLoop | None = None) -> np.ndarray:
+                       inner: InnerLoop | None = None,
+                       tracking: TrackingCorrection | None = None) -> np.ndarray:
     """Return the discrete closed-loop transition matrix of the force loop at period dt.
 
     States: integral force u_i (only when K_i > 0), offset x and rate v of the admittance; tool
-    position z and rate w of the servo tracking x (semi-implicit Euler, like the admittance);
-    `delay` samples of measured force. The contact is a spring of stiffness k_e, so the force
-    error is -k_e z plus constants, which do not affect stability.
+    position z and rate w of the servo tracking its command (semi-implicit Euler, like the
+    admittance); the low-passed tracking error h of the tracking correction (only when its gain
+    is > 0: the command is then x + g (x_prev - z - h)); `delay` samples of measured force. The
+    contact is a spring of stiffness k_e, so the force error is -k_e z plus constants, which do
+    not affect stability.
     """
     inner = inner or InnerLoop()
+    tracking = tracking or TrackingCorrection(gain=0.0)
     m, b, k, ki = gains.mass, gains.damping, gains.stiffness, gains.integral_gain
     ke, wn, zeta, delay = (environment_stiffness, inner.natural_frequency, inner.damping_ratio,
                            inner.delay)
-    n = 5 + delay
+    g = tracking.gain
+    alpha = min(dt / tracking.time_constant, 1.0) if tracking.time_constant > 0.0 else 0.0
+    n = 6 + delay
     unit = np.eye(n)
-    iu, ix, iv, iz, iw = range(5)
-    error = -ke * unit[iz] if delay == 0 else unit[5 + delay - 1]
+    iu, ix, iv, iz, iw, ih = range(6)
+    error = -ke * unit[iz] if delay == 0 else unit[6 + delay - 1]
     a = np.zeros((n, n))
     a[iu] = unit[iu] + ki * dt * error
     accel = (error + a[iu] - b * unit[iv] - k * unit[ix]) / m
     a[iv] = unit[iv] + dt * accel
     a[ix] = unit[ix] + dt * a[iv]
-    a[iw] = unit[iw] + dt * (wn * wn * (a[ix] - unit[iz]) - 2.0 * zeta * wn * unit[iw])
+    tracking_error = unit[ix] - unit[iz]   # last cycle's reference minus the position now
+    a[ih] = unit[ih] + alpha * (tracking_error - unit[ih])
+    command = a[ix] + g * (tracking_error - a[ih])
+    a[iw] = unit[iw] + dt * (wn * wn * (command - unit[iz]) - 2.0 * zeta * wn * unit[iw])
     a[iz] = unit[iz] + dt * a[iw]
     if delay > 0:
-        a[5] = -ke * unit[iz]
+        a[6] = -ke * unit[iz]
         for d in range(1, delay):
-            a[5 + d] = unit[5 + d - 1]
-    if ki == 0.0:  # u_i is then a constant, not a mode of the loop
-        a = a[1:, 1:]
-    return a
+            a[6 + d] = unit[6 + d - 1]
+    # A state that nothing feeds back (u_i without K_i, h without the correction) is a constant,
+    # not a mode of the loop.
+    keep = [i for i in range(n) if not (i == iu and ki == 0.0) and not (i == ih and g == 0.0)]
+    return a[np.ix_(keep, keep)]
 
 
 def spectral_radius(gains: AdmittanceGains, dt: float, environment_stiffness: float,
-                    inner: InnerLoop | None = None) -> float:
+                    inner: InnerLoop | None = None,
+                    tracking: TrackingCorrection | None = None) -> float:
     """Return the largest eigenvalue magnitude of :func:`closed_loop_matrix`."""
-    matrix = closed_loop_matrix(gains, dt, environment_stiffness, inner)
+    matrix = closed_loop_matrix(gains, dt, environment_stiffness, inner, tracking)
     return float(np.max(np.abs(np.linalg.eigvals(matrix))))
 
 
 def validate_gains(gains: AdmittanceGains, dt: float, environment_stiffness: float,
-                   inner: InnerLoop | None = None) -> list[str]:
+                   inner: InnerLoop | None = None,
+                   tracking: TrackingCorrection | None = None) -> list[str]:
     """Return the reasons why the gains are unusable at period dt (empty list: accepted)."""
     inner = inner or InnerLoop()
+    tracking = tracking or TrackingCorrection(gain=0.0)
     reasons = []
     values = {'mass': gains.mass, 'damping': gains.damping, 'stiffness': gains.stiffness,
               'integral_gain': gains.integral_gain, 'max_offset': gains.max_offset,
               'control_period': dt, 'environment_stiffness': environment_stiffness,
               'inner_loop.natural_frequency': inner.natural_frequency,
-              'inner_loop.damping_ratio': inner.damping_ratio}
+              'inner_loop.damping_ratio': inner.damping_ratio,
+              'tracking.gain': tracking.gain, 'tracking.time_constant': tracking.time_constant}
     for name, value in values.items():
         if not math.isfinite(value):
             reasons.append(f'{name} must be finite, got {value}')
@@ -112,20 +168,20 @@ def validate_gains(gains: AdmittanceGains, dt: float, environment_stiffness: flo
                  'inner_loop.natural_frequency', 'inner_loop.damping_ratio'):
         if values[name] <= 0.0:
             reasons.append(f'{name} must be > 0, got {values[name]}')
-    for name in ('stiffness', 'integral_gain'):
+    for name in ('stiffness', 'integral_gain', 'tracking.gain', 'tracking.time_constant'):
         if values[name] < 0.0:
             reasons.append(f'{name} must be >= 0, got {values[name]}')
     if not 0 <= inner.delay <= 200:
         reasons.append(f'inner_loop.delay must be within [0, 200] samples, got {inner.delay}')
     if reasons:
         return reasons
-    rho = spectral_radius(gains, dt, environment_stiffness, inner)
+    rho = spectral_radius(gains, dt, environment_stiffness, inner, tracking)
     if not rho < STABILITY_MARGIN:
         reasons.append(
             f'unstable at dt={dt:g} s against a contact of {environment_stiffness:g} N/m '
             f'behind a {inner.natural_frequency:g} rad/s servo and {inner.delay} samples of '
-            f'delay: spectral radius {rho:.4f} >= {STABILITY_MARGIN}; increase damping, or '
-            'lower integral_gain')
+            f'delay (tracking gain {tracking.gain:g}): spectral radius {rho:.4f} >= '
+            f'{STABILITY_MARGIN}; increase damping, or lower integral_gain or tracking.gain')
     return reasons
 
 

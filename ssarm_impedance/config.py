@@ -14,7 +14,13 @@ from typing import Any
 import numpy as np
 
 from ssarm_force_estimator.params_file import read_node_params
-from ssarm_impedance.admittance import AdmittanceGains, InnerLoop, damping_ratio, validate_gains
+from ssarm_impedance.admittance import (
+    AdmittanceGains,
+    InnerLoop,
+    TrackingCorrection,
+    damping_ratio,
+    validate_gains,
+)
 from ssarm_impedance.ik import IkConfig
 
 FEEDBACK_SOURCES = ('estimated', 'ft_sensor', 'none')
@@ -89,6 +95,13 @@ PARAMS: dict[str, Param] = {
                                       'integral gain K_i [1/s] of the force error'),
     'admittance.max_offset': Param(AdmittanceGains.max_offset,
                                    'largest admittance offset along the normal [m]'),
+    'tracking.gain': Param(TrackingCorrection.gain, 'gain of the servo\'s measured tracking '
+                           'error along the normal added to the command while the force law '
+                           'runs (0: off; moves a sticking joint\'s setpoint across its '
+                           'stiction band)', bounds=(0.0, 5.0)),
+    'tracking.time_constant': Param(TrackingCorrection.time_constant, 'high-pass time constant '
+                                    'of that tracking error: steadier offsets are left alone '
+                                    '[s]', bounds=(0.01, 100.0)),
     'inner_loop.natural_frequency': Param(InnerLoop.natural_frequency,
                                           'servo bandwidth assumed by the gain check [rad/s]'),
     'inner_loop.damping_ratio': Param(InnerLoop.damping_ratio,
@@ -163,6 +176,8 @@ class ImpedanceConfig:
     admittance_stiffness: float = PARAMS['admittance.stiffness'].default
     admittance_integral_gain: float = PARAMS['admittance.integral_gain'].default
     admittance_max_offset: float = PARAMS['admittance.max_offset'].default
+    tracking_gain: float = PARAMS['tracking.gain'].default
+    tracking_time_constant: float = PARAMS['tracking.time_constant'].default
     inner_loop_natural_frequency: float = PARAMS['inner_loop.natural_frequency'].default
     inner_loop_damping_ratio: float = PARAMS['inner_loop.damping_ratio'].default
     inner_loop_delay: int = PARAMS['inner_loop.delay'].default
@@ -206,6 +221,11 @@ class ImpedanceConfig:
                                stiffness=self.admittance_stiffness,
                                integral_gain=self.admittance_integral_gain,
                                max_offset=self.admittance_max_offset)
+
+    def tracking(self) -> TrackingCorrection:
+        """Return the tracking correction along the normal."""
+        return TrackingCorrection(gain=self.tracking_gain,
+                                  time_constant=self.tracking_time_constant)
 
     def inner_loop(self) -> InnerLoop:
         """Return the inner-loop model of the gain check."""
@@ -326,7 +346,7 @@ def validate(config: ImpedanceConfig, n_joints: int | None = None,
             reasons.append('wipe.start and wipe.end must be at least 1 mm apart')
     reasons += [f'admittance: {r}' for r in
                 validate_gains(c.gains(), c.control_period, c.table_stiffness,
-                                              c.inner_loop())]
+                               c.inner_loop(), c.tracking())]
     if c.ik_max_iterations < 1:
         reasons.append(f'ik.max_iterations must be >= 1, got {c.ik_max_iterations}')
     for key in ('ik_damping',):

@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from ssarm_force_estimator.model import RobotModel
-from ssarm_impedance.admittance import Admittance, paper_offset
+from ssarm_impedance.admittance import Admittance, TrackingFilter, paper_offset
 from ssarm_impedance.config import ImpedanceConfig, validate
 from ssarm_impedance.ik import PositionIK
 
@@ -130,6 +130,9 @@ class ImpedanceController:
         self.config = config
         self.ik = PositionIK(model, config.ik())
         self.admittance = Admittance(config.gains())
+        self.tracking = TrackingFilter(config.tracking())
+        self._q_measured: np.ndarray | None = None
+        self._z_reference: float | None = None   # force-law height sent last cycle [m]
         self._step_limit = self._joint_step_limit()
         self._workspace = (np.array(config.workspace_min), np.array(config.workspace_max))
         self.phase = Phase.WAITING
@@ -171,6 +174,7 @@ class ImpedanceController:
                 raise ValueError(f'{key} cannot change while running')
         self.ik.configure(config.ik())
         self.admittance.set_gains(config.gains())
+        self.tracking.correction = config.tracking()
         self.config = config
         self._step_limit = self._joint_step_limit()
         self._workspace = (np.array(config.workspace_min), np.array(config.workspace_max))
@@ -266,7 +270,20 @@ class ImpedanceController:
         self._ramp_force_reference(dt)
         if c.mode == 'paper':
             return c.table_height + paper_offset(force, self.force_reference, c.table_stiffness)
-        return self._z_contact + self.admittance.update(force - self.force_reference, dt)
+        z = self._z_contact + self.admittance.update(force - self.force_reference, dt)
+        return z + self._tracking_correction(z, dt)
+
+    def _tracking_correction(self, z_reference: float, dt: float) -> float:
+        """Correction of the height command for the servo's tracking error along the normal.
+
+        The error is last cycle's force-law height (the reference, without its correction)
+        minus the tool height of the measured joints; see admittance.TrackingCorrection.
+        """
+        previous, self._z_reference = self._z_reference, z_reference
+        if self.config.tracking_gain == 0.0 or previous is None or self._q_measured is None:
+            return 0.0
+        measured = float(NORMAL @ self._tool_position(self._q_measured))
+        return self.tracking.update(previous - measured, dt)
 
     # --- the step ---------------------------------------------------------------------------
 
@@ -287,6 +304,8 @@ class ImpedanceController:
                 self._event('warn', f'time jumped by {dt:.4f} s: step skipped in the laws')
             dt = 0.0
         self._last_t = t
+        if q_measured.shape == (self.model.n,) and np.all(np.isfinite(q_measured)):
+            self._q_measured = q_measured
         if self.q_cmd is None:
             if q_measured.shape != (self.model.n,) or not np.all(np.isfinite(q_measured)):
                 raise ValueError(f'need {self.model.n} finite joint positions')
@@ -434,6 +453,8 @@ class ImpedanceController:
         self._z_contact = float(self.p_cmd[2])
         self.admittance.set_gains(c.gains())
         self.admittance.reset(x=0.0, v=-speed)
+        self.tracking.reset()
+        self._z_reference = None
         self.force_reference = float(force)
         self.first_contact_time = self._last_t
         self._set_phase(Phase.CONTACT, f'contact at {force:.2f} N')

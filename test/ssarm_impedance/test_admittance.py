@@ -9,6 +9,8 @@ from ssarm_impedance.admittance import (
     Admittance,
     AdmittanceGains,
     InnerLoop,
+    TrackingCorrection,
+    TrackingFilter,
     paper_offset,
     spectral_radius,
     validate_gains,
@@ -143,3 +145,77 @@ def test_eq_41_as_printed_has_no_memory_and_settles_on_half_the_force() -> None:
         z += DT * w
         force = max(0.0, -KE * z)
     assert force == pytest.approx(F_D / 2, rel=0.02)
+
+
+def run_sticky_loop(gains: AdmittanceGains, steps: int, band: float = 5e-5,
+                    tracking: TrackingCorrection | None = None) -> np.ndarray:
+    """Run the loop of run_loop with a sticking joint between the servo and the tool.
+
+    The tool moves only once the servo's position is more than `band` away from it (stiction
+    over the servo's stiffness: a play), as a joint held by friction does. Returns the force.
+
+    With a tracking correction the command is x + correction(last x - tool position), as in the
+    controller.
+    """
+    inner = InnerLoop()
+    law = Admittance(gains)
+    correction = TrackingFilter(tracking or TrackingCorrection(gain=0.0))
+    servo = rate = tool = force = 0.0
+    previous = None
+    wn, zeta = inner.natural_frequency, inner.damping_ratio
+    forces = np.zeros(steps)
+    for k in range(steps):
+        x = law.update(force - F_D, DT)
+        command = x if previous is None else x + correction.update(previous - tool, DT)
+        previous = x
+        rate += DT * (wn * wn * (command - servo) - 2.0 * zeta * wn * rate)
+        servo += DT * rate
+        tool = min(max(tool, servo - band), servo + band)
+        force = max(0.0, KE * -tool)
+        forces[k] = force
+    return forces
+
+
+def test_a_type_2_loop_hunts_against_stiction_and_the_default_settles() -> None:
+    # Spring + integral force (the gains before 2026-12-15) make the loop type 2: behind a
+    # sticking joint it never settles but hunts (a limit cycle), as in the simulator's case B.
+    type_2 = AdmittanceGains(damping=400.0, stiffness=100.0, integral_gain=5.0)
+    hunting = run_sticky_loop(type_2, 20000)[-8000:]
+    assert np.ptp(hunting) > 0.1
+    assert np.sqrt(np.mean((hunting - F_D) ** 2)) > 0.05
+    # The default (K = K_i = 0: the damper integrates the force error) comes to rest on F_d.
+    settled = run_sticky_loop(AdmittanceGains(), 20000)[-8000:]
+    assert np.ptp(settled) < 1e-3 and np.abs(settled - F_D).max() < 0.01
+
+
+def test_the_tracking_correction_crosses_the_stiction_band_sooner() -> None:
+    without = run_sticky_loop(AdmittanceGains(), 6000)
+    with_it = run_sticky_loop(AdmittanceGains(), 6000, tracking=TrackingCorrection())
+    window = slice(2000, 5000)
+    assert np.abs(with_it[window] - F_D).mean() < 0.2 * np.abs(without[window] - F_D).mean()
+    assert np.abs(with_it[-1000:] - F_D).max() < 1e-3
+
+
+def test_the_tracking_filter_starts_bumpless_and_forgets_steady_offsets() -> None:
+    correction = TrackingFilter(TrackingCorrection(gain=0.5, time_constant=0.5))
+    assert correction.update(0.003, DT) == 0.0  # a standing 3 mm error: no jump at the start
+    assert correction.update(0.004, DT) == pytest.approx(0.5 * 0.001 * (1.0 - DT / 0.5))
+    for _ in range(10000):
+        last = correction.update(0.004, DT)
+    assert abs(last) < 1e-9  # a steady offset (gravity, backlash, contact) is left alone
+    correction.reset()
+    assert correction.update(-0.01, DT) == 0.0
+
+
+def test_the_stability_check_includes_the_tracking_correction() -> None:
+    gains = AdmittanceGains()
+    plain = spectral_radius(gains, DT, KE, InnerLoop(delay=10))
+    with_it = spectral_radius(gains, DT, KE, InnerLoop(delay=10), TrackingCorrection())
+    assert plain != with_it and with_it < 0.9995
+    assert validate_gains(gains, DT, KE, InnerLoop(delay=10), TrackingCorrection()) == []
+    # A high gain with a slow high-pass leaves a mode that decays too slowly: refused.
+    slow = TrackingCorrection(gain=5.0, time_constant=2.0)
+    reasons = validate_gains(gains, DT, KE, InnerLoop(delay=10), slow)
+    assert reasons and 'tracking gain 5' in reasons[0]
+    assert 'tracking.gain must be >= 0' in validate_gains(
+        gains, DT, KE, tracking=TrackingCorrection(gain=-1.0))[0]

@@ -172,11 +172,12 @@ def test_over_force_retracts_and_stops_with_an_error(start, ros_context) -> None
 
 def test_invalid_gains_are_rejected_on_set_and_on_start(start, ros_context) -> None:
     _executor, impedance, _sim, _probe = start('ft_sensor')
+    damping = impedance.controller.admittance.gains.damping
     unstable = [Parameter('admittance.damping', value=50.0),
                 Parameter('admittance.integral_gain', value=50.0)]
     results = impedance.set_parameters_atomically(unstable)
     assert not results.successful and 'unstable' in results.reason
-    assert impedance.controller.admittance.gains.damping == 400.0
+    assert impedance.controller.admittance.gains.damping == damping
     results = impedance.set_parameters([Parameter('admittance.mass', value=-1.0)])
     assert not results[0].successful and 'mass must be > 0' in results[0].reason
     ok = impedance.set_parameters([Parameter('admittance.damping', value=500.0)])

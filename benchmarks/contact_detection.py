@@ -126,7 +126,7 @@ def main() -> None:
         pushed = simulate(case, push_scenario(ns.pushes), 1.0 + ns.pushes * PUSH_PERIOD, 3)
         flags = detect(estimator, config, pushed)
         t = pushed['t']
-        latencies, missed = [], 0
+        latencies, missed, late = [], 0, []
         busy = np.zeros(len(t), dtype=bool)   # in a push or its release window
         for k in range(ns.pushes):
             start = 1.0 + k * PUSH_PERIOD
@@ -138,9 +138,15 @@ def main() -> None:
                 latencies.append(max(0.0, t[hits[0]] - start))
             else:
                 missed += 1
+            if not hits.size or latencies[-1] > GOAL_LATENCY:
+                rate = pushed['qd'][np.searchsorted(t, start)]
+                late.append(f'{start:g} s ({"missed" if not hits.size else "late"}, '
+                            f'|qd| {np.array2string(np.abs(rate), precision=2)} rad/s)')
         false_push = len(onsets(flags & ~busy & (t >= SETTLE)))
         lat = np.array(latencies) * 1e3
         within = int(np.sum(lat <= GOAL_LATENCY * 1e3))
+        if late:
+            print(f'case {case.upper()}: pushes missed or over 20 ms: {"; ".join(late)}')
         rows.append((case.upper(), thresholds, band, false_free, share_free, len(lat), missed,
                      float(np.median(lat)) if lat.size else float('nan'),
                      float(np.percentile(lat, 95)) if lat.size else float('nan'),

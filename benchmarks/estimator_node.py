@@ -51,7 +51,7 @@ def run(executor: str, duration: float, rate: float, method: str) -> dict[str, f
         command = [sys.executable, '-m', 'ssarm_force_estimator.estimator_node']
         command += ['--executor', executor]
         command += ['--ros-args', '-p', 'reliable:=true', '-p', f'method:={method}',
-                    '--log-level', 'warn']
+                    '-p', 'robot_description_timeout:=0.0', '--log-level', 'warn']
     proc = subprocess.Popen(command)
     rclpy.init()
     node = rclpy.create_node('estimator_bench')

@@ -166,6 +166,7 @@ class RobotDescription:
                 f'no URDF on {TOPIC} within {self.timeout:g} s (and no urdf or '
                 f'robot_description parameter): using the package SS-arm III, {fallback}')
             self._use(model, f'SS-arm III {fallback}')
+            self._text = fallback.read_text()   # the same URDF on the topic later: no change
         except ValueError as exc:
             self.node.get_logger().error(
                 f'no usable URDF on {TOPIC} within {self.timeout:g} s and the package SS-arm '

@@ -23,6 +23,7 @@ import math
 import numpy as np
 
 from ssarm_force_estimator.estimation.config import EstimatorConfig
+from ssarm_force_estimator.estimation.estimator import joint_vector
 from ssarm_force_estimator.estimation.filters import lowpass_alpha, lowpass_noise_factor
 
 NOMINAL_DT = 1e-3   # s: the sample time the noise variances refer to (as the estimator's)
@@ -30,8 +31,6 @@ NOMINAL_DT = 1e-3   # s: the sample time the noise variances refer to (as the es
 
 def residual_noise_std(config: EstimatorConfig, n: int) -> np.ndarray:
     """Std (n,) of the low-passed joint residual at rest, from the config's noise settings."""
-    from ssarm_force_estimator.estimation.estimator import joint_vector
-
     variance = (joint_vector(config.r_v, n, 'r_v')
                 + joint_vector(config.disturbance_variance, n, 'disturbance_variance'))
     alpha = float(lowpass_alpha(NOMINAL_DT, config.cutoff))
@@ -40,8 +39,6 @@ def residual_noise_std(config: EstimatorConfig, n: int) -> np.ndarray:
 
 def torque_thresholds(config: EstimatorConfig, n: int) -> np.ndarray:
     """Per-joint contact thresholds (n,), N m: contact_torque_threshold, or the noise default."""
-    from ssarm_force_estimator.estimation.estimator import joint_vector
-
     if config.contact_torque_threshold:
         return joint_vector(config.contact_torque_threshold, n, 'contact_torque_threshold')
     return config.contact_noise_multiple * residual_noise_std(config, n)

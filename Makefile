@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test lint colcon-check reproduce clean
+.PHONY: setup demo demo-cases test lint colcon-check reproduce clean
 
 setup: $(STAMP)
 
@@ -17,6 +17,11 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 
 demo: setup
 	$(PY) -m ssarm_graph.wiping_demo
+
+# The paper's disturbance cases A-D (config/case_*.yaml), F/T sensor and estimated force in the
+# loop: a table and one PNG per run in results/wiping_demo/ (a few minutes).
+demo-cases: setup
+	$(PY) -m ssarm_graph.wiping_demo --cases
 
 test: setup lint
 	$(PY) -m pytest -q

@@ -40,6 +40,7 @@ ssarm_impedance:
       speed: 0.02         # m/s descent down to the tare pause
       search_speed: 0.01  # m/s descent after the tare pause, until contact
       max_depth: 0.02     # m below table.height: give up (error) without contact
+      contact_margin: 0.01  # m above table.height: a force higher up is not a contact
     wipe:
       start: [0.45, -0.1]     # m (x, y) in base_link
       end: [0.45, 0.1]        # m

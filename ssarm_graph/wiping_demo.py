@@ -7,6 +7,13 @@ wiping (from 1 s after the first contact to 1 s before lift-off): mean contact f
 against the desired force, whether the tool ever left the table, and the estimator's RMSE.
 Prints the summary table and writes one PNG per run (contact force: truth, estimate, desired)
 into the results folder it names.
+
+`--cases a b c d` (`make demo-cases`) runs the paper's disturbance cases instead: the simulator
+gets config/case_<x>.yaml after config/sim.yaml, once per feedback source (ft_sensor and
+estimated by default), and the table gets a case column. `--sim-params-file`,
+`--estimator-params-file` and `--impedance-params-file` add params files after a node's
+config/*.yaml (as ssarm_bringup does), e.g. `--estimator-params-file
+config/estimator_wiping.yaml`.
 """
 
 from __future__ import annotations
@@ -27,6 +34,7 @@ from ssarm_graph.bringup import graph, make_nodes
 DEFAULT_OUTPUT = Path('results') / 'wiping_demo'
 PAPER_ERROR_PERCENT = 4.15
 STRETCH_ERROR_PERCENT = 2.0
+CASES = ('a', 'b', 'c', 'd')  # config/case_<x>.yaml: the paper's disturbance cases (Table 2)
 MARGIN = 1.0  # s cut after the first contact and before lift-off
 
 
@@ -54,6 +62,7 @@ class Result:
     mode: str
     final_phase: str
     window: tuple[float, float] | None
+    case: str = ''   # disturbance case (a..d) or '' for the simulator's defaults
     mean_force: float = float('nan')
     rms_error: float = float('nan')
     min_force: float = float('nan')
@@ -114,8 +123,14 @@ def collector(context: Any, trace: Trace) -> Any:
 
 def run_case(feedback: str, mode: str = 'admittance', max_sim_time: float = 40.0,
              impedance_overrides: dict[str, Any] | None = None,
-             sim_overrides: dict[str, Any] | None = None) -> tuple[Trace, float]:
-    """Run the graph until the task is done (or fails, or max_sim_time); return the trace."""
+             sim_overrides: dict[str, Any] | None = None,
+             estimator_overrides: dict[str, Any] | None = None,
+             params_files: dict[str, list[Path]] | None = None) -> tuple[Trace, float]:
+    """Run the graph until the task is done (or fails, or max_sim_time); return the trace.
+
+    `params_files` maps a node name (ssarm_sim, ssarm_estimator, ssarm_impedance) to params
+    files read after its config/*.yaml, e.g. {'ssarm_sim': [config_dir() / 'case_b.yaml']}.
+    """
     import rclpy
     from rclpy.context import Context
     from rclpy.signals import SignalHandlerOptions
@@ -127,7 +142,9 @@ def run_case(feedback: str, mode: str = 'admittance', max_sim_time: float = 40.0
     start = time.perf_counter()
     try:
         specs = graph(feedback, sim_overrides=sim_overrides,
-                      impedance_overrides={'mode': mode, **(impedance_overrides or {})})
+                      estimator_overrides=estimator_overrides,
+                      impedance_overrides={'mode': mode, **(impedance_overrides or {})},
+                      extra_params_files=params_files)
         watcher = collector(context, trace)
         nodes = [watcher, *make_nodes(specs, context)]
         executor = make_executor('events', context)
@@ -204,7 +221,8 @@ def plot(trace: Trace, result: Result, path: Path, desired_force: float = 2.0) -
     top.set_ylabel('normal contact force F_z [N]')
     top.set_ylim(-0.5, max(4.0, float(np.max(truth, initial=0.0)) * 1.1))
     law = 'position only' if result.feedback == 'none' else result.mode
-    title = (f'feedback = {result.feedback} ({law}): mean {result.mean_force:.3f} N, '
+    case = f'case {result.case.upper()}, ' if result.case else ''
+    title = (f'{case}feedback = {result.feedback} ({law}): mean {result.mean_force:.3f} N, '
              f'RMS error {result.rms_error:.4f} N ({result.rms_percent:.2f} %)')
     top.set_title(title)
     top.legend(loc='lower center', fontsize=8, ncol=3)
@@ -226,8 +244,10 @@ def plot(trace: Trace, result: Result, path: Path, desired_force: float = 2.0) -
 
 
 def table(results: list[Result]) -> str:
-    """Return the summary table."""
-    head = (f'{"feedback":<12}{"mode":<12}{"end":<7}{"mean F [N]":>11}{"RMS err [N]":>13}'
+    """Return the summary table (with a case column when a run has a disturbance case)."""
+    cases = any(r.case for r in results)
+    head = (('case  ' if cases else '') +
+            f'{"feedback":<12}{"mode":<12}{"end":<7}{"mean F [N]":>11}{"RMS err [N]":>13}'
             f'{"RMS err [%]":>13}{"min F [N]":>11}{"lost":>6}{"est RMSE Fz":>13}'
             f'{"est RMSE |F|":>14}{"window [s]":>15}{"wall [s]":>10}')
     lines = [head, '-' * len(head)]
@@ -235,6 +255,7 @@ def table(results: list[Result]) -> str:
         window = f'{r.window[0]:.1f}-{r.window[1]:.1f}' if r.window else '-'
         mode = '-' if r.feedback == 'none' else r.mode
         lines.append(
+            (f'{r.case.upper() or "-":<6}' if cases else '') +
             f'{r.feedback:<12}{mode:<12}{r.final_phase:<7}{r.mean_force:>11.3f}'
             f'{r.rms_error:>13.4f}{r.rms_percent:>13.2f}{r.min_force:>11.3f}'
             f'{r.lost_contact_samples:>6d}{r.estimator_rmse_z:>13.4f}'
@@ -247,8 +268,19 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='wiping_demo', description=__doc__.split('\n')[0])
     parser.add_argument('--output', type=Path, default=DEFAULT_OUTPUT,
                         help=f'results folder for the plots (default {DEFAULT_OUTPUT})')
-    parser.add_argument('--feedback', nargs='+', default=['none', 'ft_sensor', 'estimated'],
-                        choices=['none', 'ft_sensor', 'estimated'])
+    parser.add_argument('--feedback', nargs='+', default=None,
+                        choices=['none', 'ft_sensor', 'estimated'],
+                        help='feedback sources to run (default: none ft_sensor estimated; '
+                             'with --cases: ft_sensor estimated)')
+    parser.add_argument('--cases', nargs='*', choices=CASES, default=None, metavar='CASE',
+                        help='run the disturbance cases (config/case_<x>.yaml after '
+                             'config/sim.yaml; no CASE: all of a b c d) instead of the '
+                             'simulator defaults')
+    for node in ('sim', 'estimator', 'impedance'):
+        parser.add_argument(f'--{node}-params-file', action='append', type=Path, default=[],
+                            metavar='FILE',
+                            help=f'params file for ssarm_{node} read after '
+                                 f'config/{node}.yaml (repeatable)')
     parser.add_argument('--paper', action='store_true',
                         help='also run eq. 41 as printed (mode paper) with estimated feedback')
     parser.add_argument('--strokes', type=int, default=None,
@@ -259,8 +291,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def case_file(case: str) -> Path:
+    """Return config/case_<case>.yaml (the simulator's parameters of a disturbance case)."""
+    return config_dir() / f'case_{case}.yaml'
+
+
 def main(args: list[str] | None = None) -> int:
-    """Run the demo; exit status 1 if a run did not finish its task."""
+    """Run the demo; exit status 1 if a run did not finish its task (or had no contact)."""
     ns = build_parser().parse_args(sys.argv[1:] if args is None else args)
     overrides = {} if ns.strokes is None else {'wipe.strokes': ns.strokes}
     sim_overrides = None
@@ -268,33 +305,59 @@ def main(args: list[str] | None = None) -> int:
         from ssarm_sim.config import SimConfig
         x, y, z = SimConfig.from_yaml(config_dir() / 'sim.yaml').table_position
         sim_overrides = {'table_position': [x, y, z + ns.table_offset]}
-    cases = [(feedback, 'admittance') for feedback in ns.feedback]
+    cases = [''] if ns.cases is None else list(ns.cases or CASES)
+    feedbacks = ns.feedback or (['none', 'ft_sensor', 'estimated'] if ns.cases is None
+                                else ['ft_sensor', 'estimated'])
+    for path in (*ns.sim_params_file, *ns.estimator_params_file, *ns.impedance_params_file):
+        if not path.is_file():
+            print(f'wiping_demo: params file {path} not found', file=sys.stderr)
+            return 2
+    runs = [(case, feedback, 'admittance') for case in cases for feedback in feedbacks]
     if ns.paper:
-        cases.append(('estimated', 'paper'))
+        runs += [(case, 'estimated', 'paper') for case in cases]
     results = []
-    for feedback, mode in cases:
-        print(f'wiping_demo: running feedback={feedback} mode={mode} ...', flush=True)
+    started = time.perf_counter()
+    for case, feedback, mode in runs:
+        label = f'case {case.upper()} ' if case else ''
+        print(f'wiping_demo: running {label}feedback={feedback} mode={mode} ...', flush=True)
+        files = {'ssarm_sim': [*([case_file(case)] if case else []), *ns.sim_params_file],
+                 'ssarm_estimator': list(ns.estimator_params_file),
+                 'ssarm_impedance': list(ns.impedance_params_file)}
         trace, wall = run_case(feedback, mode, impedance_overrides=overrides,
-                               sim_overrides=sim_overrides)
+                               sim_overrides=sim_overrides, params_files=files)
         result = evaluate(trace, feedback, mode)
+        result.case = case
         result.wall_time = wall
         name = feedback if mode == 'admittance' else f'{feedback}_{mode}'
+        if case:
+            name = f'case_{case}_{name}'
         result.plot = plot(trace, result, ns.output / f'contact_force_{name}.png')
         results.append(result)
-        print(f'wiping_demo: {feedback}/{mode}: phase {result.final_phase}, '
+        print(f'wiping_demo: {label}{feedback}/{mode}: phase {result.final_phase}, '
               f'{trace.last_stamp:.1f} s of sim time in {wall:.1f} s', flush=True)
     print()
     offset = f' (table raised by {ns.table_offset * 1000:g} mm)' if ns.table_offset else ''
-    print(f'Wiping task{offset}, desired normal force 2 N, judged by the ground truth from 1 s '
-          'after the first contact to 1 s before lift-off:')
+    extra = [str(p) for p in (*ns.sim_params_file, *ns.estimator_params_file,
+                              *ns.impedance_params_file)]
+    also = f' (with {", ".join(extra)})' if extra else ''
+    print(f'Wiping task{offset}{also}, desired normal force 2 N, judged by the ground truth '
+          'from 1 s after the first contact to 1 s before lift-off:')
     print(table(results))
     print(f'goal with estimated feedback: RMS error <= {PAPER_ERROR_PERCENT} % of 2 N (paper), '
           f'stretch {STRETCH_ERROR_PERCENT} %; the tool never loses contact (lost = 0).')
+    if ns.cases is not None:
+        print(f'goal with ft_sensor feedback in every case: RMS error <= '
+              f'{STRETCH_ERROR_PERCENT} % of 2 N.')
     print(f'plots: {", ".join(str(r.plot) for r in results)}')
+    print(f'wiping_demo: {len(results)} runs in {time.perf_counter() - started:.0f} s')
     failed = [r for r in results if r.final_phase != 'done' or r.window is None]
     for r in failed:
-        print(f'wiping_demo: the {r.feedback}/{r.mode} run ended in phase {r.final_phase!r}',
-              file=sys.stderr)
+        label = f'case {r.case.upper()} ' if r.case else ''
+        why = ''
+        if r.window is None and r.final_phase == 'done':
+            why = ' with nothing to judge (no contact with the table before lift-off)'
+        print(f'wiping_demo: the {label}{r.feedback}/{r.mode} run ended in phase '
+              f'{r.final_phase!r}{why}', file=sys.stderr)
     return 1 if failed else 0
 
 

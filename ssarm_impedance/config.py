@@ -70,6 +70,8 @@ PARAMS: dict[str, Param] = {
                                    '[m/s]'),
     'approach.max_depth': Param(0.02, 'depth below table.height at which the search gives up '
                                 '[m]'),
+    'approach.contact_margin': Param(0.01, 'height above table.height above which a force is '
+                                     'not taken for contact (max_force still applies) [m]'),
     'tare.height': Param(0.005, 'height above table.height where the approach pauses to '
                          're-zero the force estimate (0: no pause) [m]'),
     'tare.duration': Param(0.2, 'length of that pause [s]'),
@@ -157,6 +159,7 @@ class ImpedanceConfig:
     approach_speed: float = PARAMS['approach.speed'].default
     approach_search_speed: float = PARAMS['approach.search_speed'].default
     approach_max_depth: float = PARAMS['approach.max_depth'].default
+    approach_contact_margin: float = PARAMS['approach.contact_margin'].default
     tare_height: float = PARAMS['tare.height'].default
     tare_duration: float = PARAMS['tare.duration'].default
     tare_service: str = PARAMS['tare.service'].default
@@ -304,7 +307,7 @@ def validate(config: ImpedanceConfig, n_joints: int | None = None,
     positive = ('control_period', 'desired_force', 'desired_force_rate', 'contact_threshold',
                 'max_force', 'watchdog_timeout', 'wrench_wait_timeout', 'table_stiffness',
                 'approach_height', 'approach_speed', 'approach_search_speed',
-                'approach_max_depth', 'move_velocity_scale',
+                'approach_max_depth', 'approach_contact_margin', 'move_velocity_scale',
                 'wipe_speed', 'wipe_acceleration', 'lift_height', 'lift_speed',
                 'retract_distance', 'retract_speed', 'max_cartesian_step',
                 'max_joint_velocity_scale')
@@ -316,6 +319,9 @@ def validate(config: ImpedanceConfig, n_joints: int | None = None,
             reasons.append(f'{_param(key)} must be >= 0, got {getattr(c, key)}')
     if c.tare_height >= c.approach_height:
         reasons.append('tare.height must be below approach.height')
+    if c.approach_contact_margin <= c.tare_height:
+        reasons.append('approach.contact_margin must be above tare.height (a contact during '
+                       'the tare pause must count)')
     if c.contact_debounce < 1:
         reasons.append(f'contact_debounce must be >= 1, got {c.contact_debounce}')
     if c.wipe_strokes < 1:

@@ -441,11 +441,25 @@ class ImpedanceController:
         return min(speed, c.wipe_acceleration * elapsed)
 
     def _contact_detected(self, force: float | None) -> bool:
-        if force is not None and force > self.config.contact_threshold:
+        c = self.config
+        if force is not None and force > c.contact_threshold:
+            # The tool's height by the encoders (a servo with play or a sagging arm leaves the
+            # tool below its command).
+            q = self.q_cmd if self._q_measured is None else self._q_measured
+            height = float(NORMAL @ self._tool_position(q)) - c.table_height
+            if height > c.approach_contact_margin:
+                # Too far above the nominal surface to be the table: a force reading there
+                # (an estimate off while the joints stick, say) is not taken for contact. A
+                # real obstacle still trips max_force.
+                self._event('warn', f'not contact: {force:.2f} N read with the tool '
+                            f'{height * 1000:.1f} mm above the nominal table (more than '
+                            f'approach.contact_margin, {c.approach_contact_margin * 1000:g} mm)')
+                self._debounce = 0
+                return False
             self._debounce += 1
         else:
             self._debounce = 0
-        return self._debounce >= self.config.contact_debounce
+        return self._debounce >= c.contact_debounce
 
     def _enter_contact(self, force: float, speed: float) -> None:
         """Switch to the force law, bumplessly: offset 0 at the current command, its speed."""

@@ -131,3 +131,29 @@ def test_invalid_configurations_are_rejected_at_construction(model) -> None:
         ImpedanceController(model, replace(SHORT, wipe_end=(1.5, 0.0)))
     with pytest.raises(ValueError, match='mass must be > 0'):
         ImpedanceController(model, replace(SHORT, admittance_mass=-1.0))
+
+
+def test_a_force_far_above_the_table_is_not_taken_for_contact(model, arm) -> None:
+    # A phantom reading while the arm stops above the table (an estimate off while the joints
+    # stick): ignored above approach.contact_margin, the approach goes on to the real table.
+    config = replace(SHORT, approach_height=0.03)
+    controller = ImpedanceController(model, config)
+    warnings, order = [], []
+    for k in range(int(12.0 / DT)):
+        t = k * DT
+        height = arm.position()[2]
+        phantom = 3.0 if controller.phase == Phase.APPROACH and height > 0.015 else 0.0
+        out = controller.step(t, arm.q, arm.force() + phantom, t)
+        arm.step(out.q, DT)
+        warnings += [text for level, text in out.events if level == 'warn']
+        if not order or order[-1] != out.phase:
+            order.append(out.phase)
+        if out.phase in (Phase.DONE, Phase.ERROR):
+            break
+    assert any(text.startswith('not contact') for text in warnings)
+    assert order[:5] == [Phase.MOVE_TO_START, Phase.APPROACH, Phase.TARE, Phase.APPROACH,
+                         Phase.CONTACT]
+    assert order[-1] == Phase.DONE
+    assert controller._z_contact < 0.0  # the contact was found on the table, not in the air
+    with pytest.raises(ValueError, match=r'contact_margin must be above tare\.height'):
+        ImpedanceController(model, replace(config, approach_contact_margin=0.004))

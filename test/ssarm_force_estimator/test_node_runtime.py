@@ -72,12 +72,17 @@ class _Process:
             time.sleep(0.05)
         assert marker in self.output, f'{self.name}: no {marker!r} in\n{self.output[-3000:]}'
 
-    def terminate_cleanly(self) -> None:
-        """SIGTERM: status 0, and neither a FATAL log nor a traceback in the output."""
+    def terminate(self) -> None:
+        """Send SIGTERM (the process must still be running)."""
         assert self.proc.poll() is None, f'{self.name} died early:\n{self.output[-3000:]}'
         self.proc.send_signal(signal.SIGTERM)
+
+    def terminate_cleanly(self, timeout: float = 15.0, send: bool = True) -> None:
+        """SIGTERM: status 0, and neither a FATAL log nor a traceback in the output."""
+        if send:
+            self.terminate()
         try:
-            code = self.proc.wait(timeout=15.0)
+            code = self.proc.wait(timeout=timeout)
         finally:
             if self.proc.poll() is None:
                 self.proc.kill()
@@ -122,9 +127,11 @@ def test_sigterm_under_traffic_every_node_and_tool_exits_cleanly(tmp_path: Path)
         impedance.wait_for('feedback=')
         record.wait_for('recording to')
         time.sleep(1.5)                     # under traffic: every callback busy
-        for proc in (estimator, impedance, record):
+        record.terminate()                  # it takes what still arrives, until a pause
+        for proc in (estimator, impedance):
             proc.terminate_cleanly()
         sim.terminate_cleanly()             # its timer publishing at real time
+        record.terminate_cleanly(timeout=40.0, send=False)
         assert 'wrote 0 messages' not in record.output
         replay = _Process('ssarm_force_estimator.tools.replay', ['--loop', str(bag)], env)
         procs.append(replay)

@@ -83,6 +83,13 @@ DESCRIPTIONS = {
     'learn_disturbance_noise': 'a free-motion calibration measures disturbance_variance '
                                '(kalman)',
     'max_gap': 'a stamp step above this restarts the filters (s)',
+    'contact_force_threshold': '~/contact: |F| above this is contact, N (docs/ros.md)',
+    'contact_torque_threshold': '~/contact: external joint torque thresholds, N m (1 or n '
+                                'values; empty: contact_noise_multiple x the residual noise)',
+    'contact_noise_multiple': '~/contact: default joint threshold in standard deviations of '
+                              'the residual noise r_v + disturbance_variance predict',
+    'contact_release': '~/contact: a contact ends below this fraction of every threshold',
+    'contact_min_duration': '~/contact: a change only after its condition held this long, s',
     'urdf': 'URDF file of the arm (empty: robot_description, docs/ros.md)',
     **{name: text for name, (_, text) in DESCRIPTION_PARAMETERS.items()},
     'base_link': 'first link of the chain; the base frame',

@@ -38,6 +38,7 @@ from ssarm_force_estimator.resources import config_dir
 
 FEEDBACK = ('estimated', 'ft_sensor', 'none')
 STOP_GRACE = 5.0  # s a child gets after SIGINT (and again after SIGTERM)
+RECORD_STOP_GRACE = 30.0   # s for the recorder: it takes what is still queued first
 # What --record records, with the types the recorder subscribes with before the graph starts
 # (ssarm_record --type). /joint_states comes last: the simulator's first step waits for its
 # readers, and DDS announces a participant's readers in creation order, so once the simulator
@@ -62,6 +63,11 @@ RECORD_QOS_DEPTH = 1000   # the simulator's publisher history when recording (1 
 # CPU allows and the recorder is not in it, so on a busy machine it fell behind by more than
 # a publisher's history (messages lost); with the recorder first in line it keeps up.
 RECORD_NICENESS = 5
+# And the recorder itself a little ahead of the rest of the machine where that is allowed
+# (root or CAP_SYS_NICE): a DDS receive thread that waits too long for the CPU overflows its
+# socket buffer, and a sample lost there is repaired only at the writer's next heartbeat
+# (3 s in Fast DDS), by which time a 1 kHz writer has dropped it from its history.
+RECORDER_NICENESS = -5
 
 
 @dataclass
@@ -244,7 +250,7 @@ class Watch:
             print(f'ssarm_bringup: task phase {self.phase}', flush=True)
 
 
-def stop_process(process: subprocess.Popen, name: str) -> int:
+def stop_process(process: subprocess.Popen, name: str, grace: float = STOP_GRACE) -> int:
     """Stop one child by PID: SIGINT, then SIGTERM, then SIGKILL; return its exit code."""
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
         if process.poll() is not None:
@@ -254,7 +260,7 @@ def stop_process(process: subprocess.Popen, name: str) -> int:
         except ProcessLookupError:
             break
         try:
-            process.wait(timeout=STOP_GRACE)
+            process.wait(timeout=grace)
         except subprocess.TimeoutExpired:
             print(f'ssarm_bringup: {name} (pid {process.pid}) ignored {signal.Signals(sig).name}',
                   file=sys.stderr, flush=True)
@@ -307,6 +313,22 @@ def _wait_until(executor: Any, ready: Any, stop: _Stop,
             all(process.poll() is None for _, process in children):
         executor.spin_once(timeout_sec=0.05)
     return bool(ready())
+
+
+def hold_simulator(executor: Any, node: Any, timeout: float = 5.0) -> bool:
+    """Make ssarm_sim wait (lockstep, 600 s timeout) for an answer; True once it took it."""
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    client = AsyncParameterClient(node, 'ssarm_sim')
+    if not client.wait_for_services(timeout_sec=timeout):
+        return False
+    future = client.set_parameters([Parameter('lockstep', value=True),
+                                    Parameter('lockstep_timeout', value=600.0)])
+    end = time.monotonic() + timeout
+    while not future.done() and time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.05)
+    return future.done() and all(r.successful for r in future.result().results)
 
 
 def recorder_ready(node: Any, topics: tuple[str, ...] = RECORD_TOPICS) -> bool:
@@ -368,6 +390,7 @@ def main(args: list[str] | None = None) -> int:
                signal_handler_options=SignalHandlerOptions.NO)
     status = 0
     nodes: list[Any] = []
+    executor = None
     try:
         watch = Watch(context, clock=ns.duration is not None)
         executor = make_executor('events', context)
@@ -378,6 +401,8 @@ def main(args: list[str] | None = None) -> int:
             command = [*executable('ssarm_record'), '-o', str(ns.record), *types]
             print(f'ssarm_bringup: starting {" ".join(command)}', flush=True)
             children.append(('ssarm_record', subprocess.Popen(command, start_new_session=True)))
+            with contextlib.suppress(OSError):   # before it starts its DDS threads
+                os.setpriority(os.PRIO_PROCESS, children[-1][1].pid, RECORDER_NICENESS)
             ready = _wait_until(executor, lambda: recorder_ready(watch.node), stop, children)
             if not ready and stop.signal is None and children[-1][1].poll() is None:
                 raise RuntimeError('ssarm_record did not subscribe to its topics within 20 s')
@@ -423,14 +448,38 @@ def main(args: list[str] | None = None) -> int:
         print(f'ssarm_bringup: {error}', file=sys.stderr, flush=True)
         status = 1
     finally:
-        for node in nodes:
-            node.destroy_node()
         # Stop in reverse order: the simulator first, the recorder last (it flushes the bag).
-        for name, process in reversed(children):
-            code = stop_process(process, name)
+        # But a recorder lags behind a busy graph, and what a publisher has not delivered is
+        # lost when it exits: so first hold the graph (in-process: it is no longer spun;
+        # separate processes: stop the controller and let the simulator wait for its answer),
+        # let the recorder take what it is owed, then stop the rest.
+        order = list(reversed(children))
+        names = {name for name, _ in children}
+        recorder = next((child for child in children if child[0] == 'ssarm_record'), None)
+        if recorder is not None and executor is not None and \
+                (nodes or {'ssarm_sim', 'ssarm_impedance'} <= names):
+            order.remove(recorder)
+            if not nodes:
+                impedance = next(child for child in order if child[0] == 'ssarm_impedance')
+                order.remove(impedance)
+                order = [impedance, ('pause', None), recorder, *order]
+            else:
+                order = [recorder, *order]
+        if recorder is None:
+            for node in nodes:
+                node.destroy_node()
+        for name, process in order:
+            if process is None:
+                hold_simulator(executor, watch.node)
+                continue
+            code = stop_process(process, name, RECORD_STOP_GRACE if name == 'ssarm_record'
+                                else STOP_GRACE)
             if code not in (0, -signal.SIGINT, 130) and status == 0 and stop.signal is None:
                 print(f'ssarm_bringup: {name} exited with {code}', file=sys.stderr)
                 status = 1
+        if recorder is not None:
+            for node in nodes:
+                node.destroy_node()
         rclpy.try_shutdown(context=context)
         for sig, handler in previous.items():
             signal.signal(sig, handler)

@@ -24,6 +24,11 @@ from ssarm_force_estimator.tools.bag_io import (
     typestore,
 )
 
+# After a stop signal the recorder takes what is still owed to it until nothing came for
+# DRAIN_IDLE s: a sample lost on the way holds back every later one of its topic (reliable,
+# in order) until the writer's next heartbeat repairs it, every 3 s in Fast DDS.
+DRAIN_IDLE = 3.5
+DRAIN_MAX = 20.0   # s the drain may take at most
 DEFAULT_TOPICS = ('/joint_states', '/ft_sensor/wrench', '/estimated_wrench', '/joint_commands')
 
 
@@ -169,6 +174,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help='seconds between graph polls for new topics (default 0.5)')
     parser.add_argument('--use-sim-time', action='store_true',
                         help='stamp messages with /clock time instead of the receive time')
+    parser.add_argument('--drain', type=float, default=DRAIN_IDLE, metavar='S',
+                        help='after Ctrl-C/SIGTERM, keep taking messages until none came for S '
+                             f'seconds (default {DRAIN_IDLE}: a lost sample is repaired at the '
+                             f'writer\'s next heartbeat; at most {DRAIN_MAX:g} s)')
     parser.add_argument('--type', action='append', default=[], metavar='TOPIC=TYPE',
                         dest='types',
                         help='subscribe to TOPIC as TYPE (e.g. sensor_msgs/msg/JointState) at '
@@ -220,6 +229,9 @@ def main(args: list[str] | None = None) -> int:
     if ns.poll_interval <= 0.0:
         print('ssarm_record: --poll-interval must be positive', file=sys.stderr)
         return 2
+    if not 0.0 <= ns.drain <= DRAIN_MAX:
+        print(f'ssarm_record: --drain must be within [0, {DRAIN_MAX:g}] s', file=sys.stderr)
+        return 2
     try:
         types = parse_types(ns.types)
     except BagError as exc:
@@ -258,14 +270,21 @@ def main(args: list[str] | None = None) -> int:
               file=sys.stderr, flush=True)
         while not stop and context.ok():
             executor.spin_once(timeout_sec=0.1)
-        # Take what is already queued before closing: nothing received is dropped.
-        for _ in range(1000):
-            if not context.ok():
-                break
+        # Take what is queued or still arriving before closing (a busy recorder lags behind
+        # its publishers): until nothing came for --drain seconds, at most DRAIN_MAX.
+        drained = sum(recorder.counts.values())
+        stopped = time.monotonic()
+        idle_since = stopped
+        while context.ok() and time.monotonic() - stopped < DRAIN_MAX \
+                and time.monotonic() - idle_since < ns.drain:
             before = sum(recorder.counts.values())
             executor.spin_once(timeout_sec=0.01)
-            if sum(recorder.counts.values()) == before:
-                break
+            if sum(recorder.counts.values()) != before:
+                idle_since = time.monotonic()
+        drained = sum(recorder.counts.values()) - drained
+        if drained:
+            print(f'ssarm_record: {drained} messages taken after the stop signal (the last '
+                  f'{idle_since - stopped:.3f} s after it)', file=sys.stderr, flush=True)
     finally:
         writer.close()
         counts = dict(recorder.counts) if recorder is not None else {}

@@ -183,9 +183,11 @@ def test_a_recording_is_complete_and_its_rerun_is_the_live_estimate(tmp_path: Pa
                   '/joint_commands'):
         series = stamps[topic]
         assert series[0] in (0, dt_ns), (topic, series[:3])
+        if topic == '/joint_commands':   # the controller stops first; it keeps only 10 samples
+            assert series[-1] >= 2900 * dt_ns
+            continue
         assert series[-1] >= 3000 * dt_ns, topic
-        if topic != '/joint_commands':   # (the controller's publisher keeps only 10 samples)
-            assert set(map(int, np.diff(series))) == {dt_ns}, topic   # every step, in order
+        assert set(map(int, np.diff(series))) == {dt_ns}, topic   # every step, in order
     assert stamps['/ft_sensor/wrench'] == stamps['/joint_states']
     # The estimator's parameters of the run are kept with the bag, for ssarm_evaluate.
     params = yaml.safe_load((bag / bringup.ESTIMATOR_PARAMS).read_text())

@@ -22,8 +22,8 @@ def start_recorder(*args: str) -> subprocess.Popen:
     """Start ssarm_record as a child process (it inherits the test's ROS_DOMAIN_ID)."""
     return subprocess.Popen(
         [sys.executable, '-m', 'ssarm_force_estimator.tools.record', '--poll-interval', '0.1',
-         *args], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        env=dict(os.environ))
+         '--drain', '0.3', *args], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True, env=dict(os.environ))
 
 
 def stop(process: subprocess.Popen, sig: int = signal.SIGINT) -> tuple[int, str]:
@@ -206,6 +206,32 @@ def test_types_given_up_front_are_subscribed_before_any_publisher(ros_context, t
     assert got == [str(i) for i in range(50)]
 
 
+def test_a_stop_signal_takes_the_backlog_first(ros_context, tmp_path):
+    """Stopped while far behind its publisher, the recorder writes every message it is owed."""
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    bag = tmp_path / 'bag'
+    # The default --drain: a sample lost in the burst is repaired at the next heartbeat.
+    recorder = start_recorder('-o', str(bag), '--drain', str(record.DRAIN_IDLE),
+                              '/joint_states')
+    node = Node('record_test_backlog', context=ros_context)
+    count = 4000
+    try:
+        pub = node.create_publisher(JointState, '/joint_states', QoSProfile(
+            depth=count, reliability=ReliabilityPolicy.RELIABLE))
+        wait_matched(pub)
+        time.sleep(0.3)
+        for i in range(count):   # as fast as it goes: the recorder falls behind
+            pub.publish(JointState(name=['a'], position=[float(i)]))
+        code, err = stop(recorder)   # at once
+    finally:
+        node.destroy_node()
+    assert code == 0, err
+    assert f'wrote {count} messages' in err, err
+
+
 def test_refuses_to_overwrite_without_force(tmp_path, capsys):
     """An existing bag is kept unless --force; a non-bag folder is never deleted."""
     bag = tmp_path / 'bag'
@@ -241,6 +267,8 @@ def test_bad_options(tmp_path, capsys):
     """Option errors are one line and a non-zero exit code."""
     assert record.main(['-o', str(tmp_path / 'b'), '--poll-interval', '0']) == 2
     assert 'must be positive' in capsys.readouterr().err
+    assert record.main(['-o', str(tmp_path / 'b'), '--drain', '-1']) == 2
+    assert '--drain must be within' in capsys.readouterr().err
     for spec in ('/x', 'x=std_msgs/msg/Header', '/x=Header'):
         assert record.main(['-o', str(tmp_path / 'd'), '--type', spec]) == 2
         assert 'expected /TOPIC=package/msg/Type' in capsys.readouterr().err

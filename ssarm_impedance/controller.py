@@ -280,7 +280,10 @@ class ImpedanceController:
         minus the tool height of the measured joints; see admittance.TrackingCorrection.
         """
         previous, self._z_reference = self._z_reference, z_reference
-        if self.config.tracking_gain == 0.0 or previous is None or self._q_measured is None:
+        if self.config.tracking_gain == 0.0:
+            self.tracking.reset()   # switched on later: it starts from zero correction again
+            return 0.0
+        if previous is None or self._q_measured is None:
             return 0.0
         measured = float(NORMAL @ self._tool_position(self._q_measured))
         return self.tracking.update(previous - measured, dt)

@@ -14,6 +14,9 @@ the first 2 s, then up to ~12 N). The default estimator (kalman) is scored on th
 - calibrated: the free run with `calibrating` on first (what ssarm_calibrate fits);
 - calib. fixed noise: the same without the learned noise levels (learn_* off).
 Goals (issue 11): calibrated <= 4 % on each arm, start-up never worse than none, no non-finite.
+`--timing`: the free run of the first arm as a 1 kHz bag, `ssarm_calibrate` on it as a user runs
+it (a fresh process, wall clock, second of two runs: compiled kernels cached); goal < 10 s for
+30 s.
 """
 
 from __future__ import annotations
@@ -47,9 +50,11 @@ def score(estimate: np.ndarray, truth: np.ndarray, t: np.ndarray, skip: float
     return 100.0 * float(np.sqrt(np.mean(error ** 2))) / peak, float(error.max()), bad
 
 
-def run_condition(model, condition: str, free, test) -> np.ndarray:
+def run_condition(model, condition: str, free, test, overrides: dict | None = None
+                  ) -> np.ndarray:
     """Return the estimates of the test run under one condition."""
-    changes = {'urdf': '', 'base_link': model.base_link, 'tip_link': model.tip_link}
+    changes = {'urdf': '', 'base_link': model.base_link, 'tip_link': model.tip_link,
+               **(overrides or {})}
     if condition == 'none':
         changes['calibration'] = 'off'
     elif condition == 'startup 1s':
@@ -67,6 +72,28 @@ def run_condition(model, condition: str, free, test) -> np.ndarray:
     return estimator.update_batch(test.t + 1000.0, test.q, test.qd, test.effort)
 
 
+def time_tool(name: str, sim, free, directory: Path) -> list[float]:
+    """Write `free` as a bag and time `ssarm_calibrate` on it twice (wall clock, s)."""
+    import subprocess
+
+    from ssarm_graph.sim_bag import write_bag
+
+    relative, base, tip = ARMS[name]
+    bag = directory / f'{name}_free'
+    stamps = 1_700_000_000_000_000_000 + np.round(free.t * 1e9).astype(np.int64)
+    write_bag(bag, stamps, sim.nominal.joint_names, free.q, free.qd, free.effort, free.wrench,
+              frame_id=base, force=True)
+    command = [sys.executable, '-m', 'ssarm_force_estimator.tools.calibrate', str(bag),
+               '--urdf', str(pybullet_urdf(relative)), '--base-link', base, '--tip-link', tip,
+               '-o', str(directory / 'calibration.yaml'), '--force', '--quiet']
+    times = []
+    for _ in range(2):
+        started = time.perf_counter()
+        subprocess.run(command, check=True, stdout=subprocess.DEVNULL)
+        times.append(time.perf_counter() - started)
+    return times
+
+
 def main(args: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--arms', default=','.join(ARMS))
@@ -74,9 +101,17 @@ def main(args: list[str] | None = None) -> int:
     parser.add_argument('--test', type=float, default=20.0, help='s of the test run')
     parser.add_argument('--seed', type=int, default=1)
     parser.add_argument('--skip', type=float, default=1.0)
+    parser.add_argument('--set', action='append', default=[], metavar='KEY=YAML',
+                        help='override an estimator setting, e.g. --set calibration_ridge=0.0')
+    parser.add_argument('--timing', action='store_true',
+                        help='also time ssarm_calibrate on the first arm\'s free run')
     ns = parser.parse_args(args)
+    import yaml
+
+    overrides = {k: yaml.safe_load(v) for k, v in (item.split('=', 1) for item in ns.set)}
     warnings.simplefilter('ignore', UserWarning)
     rows = []
+    timing = None
     for name in ns.arms.split(','):
         relative, base, tip = ARMS[name]
         started = time.perf_counter()
@@ -86,10 +121,15 @@ def main(args: list[str] | None = None) -> int:
         force = scripted_force(np.arange(1, steps + 1) * sim.dt, ns.seed + 20)
         test = sim.run(ns.test, seed=ns.seed + 30, force=force)
         sim.close()
+        if ns.timing and timing is None:
+            import tempfile
+
+            with tempfile.TemporaryDirectory() as directory:
+                timing = (name, time_tool(name, sim, free, Path(directory)))
         simulated = time.perf_counter() - started
         results = {}
         for condition in CONDITIONS:
-            estimate = run_condition(sim.nominal, condition, free, test)
+            estimate = run_condition(sim.nominal, condition, free, test, overrides)
             results[condition] = score(estimate, test.wrench, test.t, ns.skip)
         rows.append((name, sim.nominal.n, results, simulated))
         print(f'{name}: simulated {ns.free:g} + {ns.test:g} s in {simulated:.1f} s',
@@ -104,6 +144,10 @@ def main(args: list[str] | None = None) -> int:
             pct, worst, bad = results[condition]
             cells.append(f'{pct:7.2f} % {worst:6.2f} N ({bad})'.rjust(22))
         print(f'{name:<14}{n:>3} | ' + ' | '.join(cells))
+    if timing is not None:
+        name, times = timing
+        print(f'\nssarm_calibrate on {name}\'s {ns.free:g} s 1 kHz free-motion bag: '
+              f'{times[1]:.2f} s wall (first run {times[0]:.2f} s)')
     return 0
 
 

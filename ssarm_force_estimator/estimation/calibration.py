@@ -48,6 +48,7 @@ BLOCK_SAMPLES = 250         # samples per cross-validation block (0.25 s at 1 kH
 MAX_BLOCKS = 32             # more blocks are merged pairwise (bounded memory)
 PRIOR_WEIGHTS = 10.0 ** np.arange(0.0, 9.0)   # candidate prior weights (1 = white-noise Bayes)
 CHECK_CONFIGURATIONS = 64   # configurations at which the calibrated M(q) is checked
+MIN_PRIOR_SPEED = 0.1       # rad/s: speed scale of the viscous prior at least
 EXCITED = 0.5               # a parameter is "excited" when the data set over half its value
 
 
@@ -131,13 +132,15 @@ class Regressor:
         Masses and first moments: PRIOR_RELATIVE of the nominal value, plus a floor (a share of
         the chain's mass, times the mean link length for moments) so that zero-mass links can
         be corrected; inertia scales: INERTIA_PRIOR; offset, Coulomb and Stribeck: the size of
-        the joint's residual torque (3x for the offset); viscous: that over the joint speed.
+        the joint's residual torque (3x for the offset); viscous: that over the joint's RMS
+        speed (at least MIN_PRIOR_SPEED).
         """
         model = self.model
         n = model.n
         torque = np.maximum(np.asarray(torque_rms, dtype=float),
                             1e-3 * float(np.max(torque_rms, initial=0.0)) + 1e-9)
-        speed = np.maximum(np.asarray(velocity_rms, dtype=float), 1e-3)
+        # A joint that hardly moved keeps a plausible viscous prior (not torque / noise).
+        speed = np.maximum(np.asarray(velocity_rms, dtype=float), MIN_PRIOR_SPEED)
         masses = np.asarray(model.masses, dtype=float)
         reach = (np.linalg.norm(model.offsets[:, :3, 3], axis=1).sum()
                  + np.linalg.norm(model.tip_offset[:3, 3]))

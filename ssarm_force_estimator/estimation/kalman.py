@@ -41,8 +41,9 @@ class KalmanEstimator(Estimator):
         self.noise = NoiseStatistics(model.n)
         super().__init__(model, config)
         self.pipeline.keep_mass = True
-        self.torque_variance = (joint_vector(config.disturbance_variance, self.n,
-                                             'disturbance_variance') + self.r_v)
+        self.disturbance_variance = joint_vector(config.disturbance_variance, self.n,
+                                                 'disturbance_variance')
+        self.torque_variance = self.disturbance_variance + self.r_v
         self.velocity_variance = joint_vector(config.velocity_variance, self.n,
                                               'velocity_variance')
         self.noise_learned = False
@@ -70,6 +71,11 @@ class KalmanEstimator(Estimator):
             if learned is not None:
                 self.velocity_variance = learned
                 self.noise_learned = True
+        if fit and self.config.learn_disturbance_noise:   # its white part (noise.py)
+            learned = self.noise.disturbance_variance(self.velocity_variance)
+            if learned is not None:
+                self.disturbance_variance = learned
+                self.torque_variance = learned + self.r_v
         super()._finish(fit)
         if fit:
             self.stiction_variance = self._stiction(self.theta)

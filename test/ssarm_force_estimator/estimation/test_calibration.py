@@ -3,8 +3,15 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
-from ssarm_force_estimator.estimation.calibration import CalibrationFit, Regressor
+from ssarm_force_estimator.estimation import EstimatorConfig, make_estimator
+from ssarm_force_estimator.estimation.calibration import (
+    CalibrationFit,
+    Regressor,
+    check_configurations,
+)
+from ssarm_force_estimator.model import RobotModel
 
 
 def test_gravity_regressor_reproduces_nominal_gravity(nominal, synth):
@@ -45,3 +52,127 @@ def test_compiled_correction_equals_regressor_times_theta(nominal, synth):
     theta = rng.normal(size=reg.size)
     assert np.allclose(reg.correction(q, qd, qdd, theta), reg(q, qd, qdd) @ theta,
                        atol=1e-12)
+
+
+def _free_and_loaded(synth, nominal, true, duration=8.0, seed=0, moving=None):
+    """Free-motion and loaded synthetic runs of `true` seen through `nominal`."""
+    n = nominal.n
+    t, q, qd, qdd = synth.sines(n, duration, center=np.array([0.0, 0.4, -0.9, 0.6, 0.3, -0.5,
+                                                              0.2])[:n])
+    if moving is not None:
+        still = ~np.isin(np.arange(n), moving)
+        q[:, still] = q[0, still]
+        qd[:, still] = 0.0
+        qdd[:, still] = 0.0
+    free = synth.simulate(nominal, true, t, q, qd, qdd, np.zeros((len(t), 6)), jts_noise=0.01,
+                          velocity_noise=1e-3, friction=(0.4, 0.3), bias=0.1, seed=seed)
+    t2, q2, qd2, qdd2 = synth.sines(n, 6.0, speed=1.3, center=np.array(
+        [0.2, 0.3, -0.7, 0.4, 0.1, -0.3, 0.0])[:n])
+    loaded = synth.simulate(nominal, true, t2, q2, qd2, qdd2, synth.force_profile(t2, 1.5),
+                            jts_noise=0.01, velocity_noise=1e-3, friction=(0.4, 0.3),
+                            bias=0.1, seed=seed + 1)
+    return free, loaded
+
+
+def _error(estimate, data, skip=1.0):
+    keep = data.t >= skip
+    err = np.linalg.norm(estimate[keep, :3] - data.wrench[keep, :3], axis=1)
+    return float(np.sqrt(np.mean(err ** 2)))
+
+
+def _calibrated(model, free, config=None):
+    est = make_estimator(model, config or EstimatorConfig())
+    est.set_calibrating(True)
+    est.update_batch(free.t, free.q, free.qd, free.effort)
+    est.set_calibrating(False)
+    return est
+
+
+def test_unexcited_parameters_stay_at_the_nominal_model(nominal, synth):
+    true = synth.perturbed(nominal, 1.1, com_shift=0.01)
+    free, _ = _free_and_loaded(synth, nominal, true, moving=[0, 1])   # joints 3, 4 still
+    est = _calibrated(nominal, free)
+    report = est.fit.report
+    names = report.names
+    # The still joints' friction: only velocity noise was seen; it stays near nominal (zero;
+    # the true viscous is 0.4 and Coulomb 0.3), where the moving joints' is found.
+    for term in ('viscous', 'coulomb', 'stribeck'):
+        for joint in ('joint_3', 'joint_4'):
+            k = names.index(f'{term}[{joint}]')
+            assert abs(est.theta[k]) < 0.03, (term, joint, est.theta[k])
+            assert not report.excited[k], (term, joint)
+    for joint in ('joint_1', 'joint_2'):
+        assert report.excited[names.index(f'viscous[{joint}]')]
+        assert est.theta[names.index(f"viscous[{joint}]")] > 0.2
+
+
+def test_placeholder_inertias_stay_positive_definite_and_finite(synth, tmp_path):
+    # The nominal URDF carries 0.5 kg m^2 placeholders for every link's inertia (far too big);
+    # the true arm's are realistic. An unconstrained inertia scale fit goes below -1.
+    text = synth.chain_urdf(6)
+    nominal = RobotModel.from_urdf(text.replace('ixx="0.02" iyy="0.02" izz="0.005"',
+                                                'ixx="0.5" iyy="0.5" izz="0.5"'),
+                                   'base_link', 'tip')
+    true = RobotModel.from_urdf(text, 'base_link', 'tip')
+    free, loaded = _free_and_loaded(synth, nominal, true)
+    est = _calibrated(nominal, free)
+    assert est.calibrated and not est.calibration_message
+    where = est.regressor.slices()['inertia']
+    assert np.all(est.theta[where] >= -0.95 - 1e-12)
+    assert est.fit.report.min_mass_eigenvalue > 0.0
+    assert est.fit.report.at_bound                       # the bound did bind
+    q = check_configurations(nominal, 200, seed=3)
+    mass = est.pipeline._mass(nominal.joint_frames(q), 0, est.theta)
+    assert np.linalg.eigvalsh(mass).min() > 0.0
+    estimate = est.update_batch(loaded.t + 100.0, loaded.q, loaded.qd, loaded.effort)
+    assert np.all(np.isfinite(estimate))
+    none = make_estimator(nominal, EstimatorConfig(calibration='off')).update_batch(
+        loaded.t, loaded.q, loaded.qd, loaded.effort)
+    assert _error(estimate, loaded) < _error(none, loaded)
+
+
+def test_a_short_start_up_calibration_is_not_worse_than_none(nominal, synth):
+    true = synth.perturbed(nominal, 1.1, com_shift=0.01)
+    _, loaded = _free_and_loaded(synth, nominal, true)
+    errors = {}
+    for name, config in (('none', EstimatorConfig(calibration='off')),
+                         ('startup', EstimatorConfig(calibration='startup',
+                                                     calibration_duration=1.0))):
+        est = make_estimator(nominal, config)
+        errors[name] = _error(est.update_batch(loaded.t, loaded.q, loaded.qd, loaded.effort),
+                              loaded, skip=1.5)
+    assert errors['startup'] <= errors['none'], errors
+
+
+def test_a_refused_fit_keeps_the_last_good_model(nominal, synth):
+    true = synth.perturbed(nominal, 1.1, com_shift=0.01)
+    free, loaded = _free_and_loaded(synth, nominal, true)
+    est = _calibrated(nominal, free)
+    good = est.theta.copy()
+    est.fit.mass_matrices = lambda theta: -np.eye(nominal.n)[None]   # "indefinite"
+    est.set_calibrating(True)
+    est.update_batch(free.t + 50.0, free.q, free.qd, free.effort + 5.0)
+    est.set_calibrating(False)
+    assert 'refused' in est.calibration_message and 'positive definite' in est.calibration_message
+    assert np.array_equal(est.theta, good)
+    assert np.all(np.isfinite(est.update_batch(loaded.t + 100.0, loaded.q, loaded.qd,
+                                               loaded.effort)))
+
+
+def test_a_saved_calibration_must_be_physical_and_of_this_chain(nominal, synth):
+    from ssarm_force_estimator.estimation.calibration_file import calibration_parameters
+
+    true = synth.perturbed(nominal, 1.1, com_shift=0.01)
+    free, _ = _free_and_loaded(synth, nominal, true)
+    params = calibration_parameters(_calibrated(nominal, free))
+    assert make_estimator(nominal, EstimatorConfig().replace(**params)).calibrated
+    bad = dict(params)
+    theta = list(params['calibration_theta'])
+    theta[Regressor(nominal, EstimatorConfig().calibration_terms, 0.01).slices()[
+        'inertia'].start] = -2.0                                  # a negative inertia
+    bad['calibration_theta'] = theta
+    with pytest.raises(ValueError, match='not physical'):
+        make_estimator(nominal, EstimatorConfig().replace(**bad))
+    other = RobotModel.from_urdf(synth.chain_urdf(4), 'base_link', 'tip')
+    with pytest.raises(ValueError, match='joints'):
+        make_estimator(other, EstimatorConfig().replace(**params))

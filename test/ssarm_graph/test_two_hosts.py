@@ -113,14 +113,17 @@ class Host:
 
 
 def test_split_over_two_hosts_survives_a_link_outage_mid_wipe(two_hosts, tmp_path: Path) -> None:
-    from ssarm_force_estimator.cdr import decode_wrenches
+    from ssarm_force_estimator.cdr import decode_stamp, decode_wrenches
     from ssarm_force_estimator.tools.evaluate import Progress, read_bag
 
     (a, dev_a), (b, _) = two_hosts
     bag = tmp_path / 'host_a'
     started = time.monotonic()
     common = ('--feedback', 'estimated', '--real-time-factor', '1', '--until-done')
-    host_b = Host(b, '--nodes', 'impedance', *common)
+    one_stroke = tmp_path / 'one_stroke.yaml'   # the cut comes 2 s into it: still mid-wipe
+    one_stroke.write_text('ssarm_impedance:\n  ros__parameters:\n    wipe:\n      strokes: 1\n')
+    host_b = Host(b, '--nodes', 'impedance', '--impedance-params-file', str(one_stroke),
+                  *common)
     host_a = Host(a, '--nodes', 'sim,estimator', '--record', str(bag), *common)
     try:
         host_b.wait_for('task phase wipe', timeout=60)
@@ -144,11 +147,25 @@ def test_split_over_two_hosts_survives_a_link_outage_mid_wipe(two_hosts, tmp_pat
     assert 'task phase error' not in out_b + out_a
     # The outage reached the controller: the JointStates stopped and came back 0.5 s later.
     assert 'time jumped by' in out_b, out_b
-    raws, _, truth_raws = read_bag(bag, '/joint_states', '/ft_sensor/wrench', Progress(False))
+    commands: list[bytes] = []
+    _, _, truth_raws = read_bag(bag, '/joint_states', '/ft_sensor/wrench', Progress(False),
+                                {'/joint_commands': ('sensor_msgs/msg/JointState', True,
+                                                     commands)})
     truth = decode_wrenches(truth_raws)
+    t = (truth.stamps - truth.stamps[0]) * 1e-9
     force = np.linalg.norm(truth.wrench[:, :3], axis=1)
+    # The outage in sim time: the commands from host B stop for about 0.5 s.
+    sent = np.sort([sec + 1e-9 * nanosec for sec, nanosec in map(decode_stamp, commands)])
+    gap = int(np.argmax(np.diff(sent)))
+    cut_at, silence = sent[gap] - truth.stamps[0] * 1e-9, sent[gap + 1] - sent[gap]
+    assert silence >= 0.8 * OUTAGE, silence
     peak = int(np.argmax(force))
-    print(f'two hosts: done in {elapsed:.1f} s wall, link down {outage:.2f} s, '
-          f'{len(raws)} JointStates, max true force {force[peak]:.3f} N at '
-          f'{(truth.stamps[peak] - truth.stamps[0]) * 1e-9:.3f} s')
-    assert force.max() < 3.0 * DESIRED_FORCE
+    holds = out_b.count('-> hold (watchdog)')
+    report = (f'two hosts: done in {elapsed:.1f} s wall ({t[-1]:.1f} s of sim time), link down '
+              f'{outage:.2f} s wall, no command from host B for {silence:.3f} s from '
+              f'{cut_at:.3f} s; max true force {force[peak]:.3f} N at {t[peak]:.3f} s (within '
+              f'1 s after the cut: {force[(t >= cut_at) & (t <= cut_at + 1.0)].max():.3f} N); '
+              f'{holds} watchdog holds; truth samples {len(t)}, largest gap '
+              f'{np.diff(t).max():.3f} s')
+    print(report)
+    assert force.max() < 3.0 * DESIRED_FORCE, report

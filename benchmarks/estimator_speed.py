@@ -68,6 +68,7 @@ def main() -> None:
         sig = est.pipeline.run(dt, q, qd, effort, est.theta, False)
         est.r_tare = sig.residual[0] + sig.correction[0]
         rho = sig.residual + sig.correction - est.r_tare
+        est._qd_run = qd    # what _run hands the method (kalman's stiction uncertainty)
         start = time.perf_counter()
         est._forces(sig, rho, 0, len(t))  # the method step alone
         core = (time.perf_counter() - start) / len(t)

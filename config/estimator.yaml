@@ -30,6 +30,11 @@ ssarm_estimator:
     stiction_uncertainty: true
     stiction_torque: []          # N m per joint (1 or n values); empty: the calibrated Coulomb
     #                              + Stribeck coefficients (none before a calibration)
+    stiction_memory: false       # true: a stuck joint's friction is one unknown while it
+    #                              sticks (its variance grows with the stuck time): the estimate
+    #                              is reported poorly determined instead of following the
+    #                              holding torque; false: a fresh draw per sample (more accurate
+    #                              on the benchmark, docs/estimator.md 2c)
     uncertain_force_std: 1.0     # N: flag poorly_determined (~/status WARN) above this std
     # Wrench components estimated: [force] (3) | [wrench] (6; needs n >= 6 joints) | any names
     # of fx fy fz tx ty tz. A task that knows its contact normal can ask for fewer, e.g. [fz]

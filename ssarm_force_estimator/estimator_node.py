@@ -63,6 +63,8 @@ DESCRIPTIONS = {
                             'a torque uncertainty within +- its stiction band (kalman)',
     'stiction_torque': 'stiction band per joint, N m (1 or n values; empty: the calibrated '
                        'Coulomb + Stribeck)',
+    'stiction_memory': 'a stuck joint\'s friction as one unknown while it sticks (variance '
+                       'growing with the stuck time) rather than a fresh draw per sample',
     'uncertain_force_std': 'flag poorly_determined (~/status WARN) while the estimate\'s std, '
                            'sqrt of its covariance trace, exceeds this, N',
     'singular_threshold': 'smallest singular value of J^T below which the solution is damped, m',
@@ -262,8 +264,6 @@ class EstimatorNode(Node):
                 if config.calibrating != self.estimator.calibrating:
                     self._event('calibrating_on' if config.calibrating else 'calibrating_off')
                 self.estimator.set_calibrating(config.calibrating)
-                if self.estimator.calibration_message:   # refused: the last model is kept
-                    self.get_logger().warning(self.estimator.calibration_message)
             else:
                 estimator = make_estimator(model, config)
                 estimator.calibrating = self.estimator.calibrating

@@ -42,6 +42,7 @@ class EstimatorConfig:
     learn_velocity_noise: bool = True
     stiction_uncertainty: bool = True
     stiction_torque: tuple[float, ...] = ()
+    stiction_memory: bool = False
     uncertain_force_std: float = 1.0
     components: tuple[str, ...] = ('force',)
     singular_threshold: float = 0.05

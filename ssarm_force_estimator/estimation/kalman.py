@@ -118,6 +118,7 @@ class KalmanEstimator(Estimator):
         self._p = np.zeros((n + m, n + m))
         self._p[:n, :n] = np.diag(self.velocity_variance)
         self._p[n:, n:] = cov
+        self._stuck = np.zeros(n)   # samples each joint has stuck (joint_torque_variance)
         self._started = True
         return force
 
@@ -131,9 +132,13 @@ class KalmanEstimator(Estimator):
         if not self._started:   # from the low-passed residual: one raw sample is too noisy
             out[0] = self._start(g_all[0], rho[0])
             k0 = 1
+        qd = self._qd_run[start + k0:stop]
+        if qd.shape[0] != stop - start - k0:
+            raise RuntimeError('kalman: _forces needs the velocities of its run (_run)')
         variance = joint_torque_variance(
-            np.ascontiguousarray(self._qd_run[start + k0:stop], dtype=float),
-            self.torque_variance, self.stiction_variance, self.config.stribeck_velocity)
+            np.ascontiguousarray(qd, dtype=float),
+            self.torque_variance, self.stiction_variance, self.config.stribeck_velocity,
+            float(self.config.stiction_memory), self._stuck)
         forces, self._delta, self._force, self._p = dynamics_kalman(
             np.ascontiguousarray(sig.mass[start + k0:stop]), np.ascontiguousarray(g_all[k0:]),
             np.ascontiguousarray(unfiltered[k0:]), np.ascontiguousarray(sig.dt[start + k0:stop]),
@@ -162,6 +167,7 @@ class KalmanEstimator(Estimator):
                 np.ascontiguousarray(tau, dtype=float), dt, *arguments, self.r_tare,
                 self._indices_array, self.torque_variance, self.velocity_variance, self._q_f,
                 self._delta, self._force, self._p, self.config.singular_threshold,
-                self.stiction_variance, self.config.stribeck_velocity)
+                self.stiction_variance, self.config.stribeck_velocity,
+                float(self.config.stiction_memory), self._stuck)
         self._last_cov = self._p[self.n:, self.n:]
         return wrench, singular, last_raw

@@ -193,12 +193,18 @@ def filter_mass(rotations: np.ndarray, origins: np.ndarray, axes: np.ndarray,
 
 @numba.njit(cache=True)
 def joint_torque_variance(qd: np.ndarray, variance: np.ndarray, stiction: np.ndarray,
-                          stribeck_velocity: float) -> np.ndarray:
+                          stribeck_velocity: float, memory: float, stuck: np.ndarray
+                          ) -> np.ndarray:
     """Return the kalman's white joint-torque variance per sample (N, n) at the velocities qd.
 
     variance (n,): the unexplained torque in motion; stiction (n,): the variance of the
     friction torque of a stuck joint, (Coulomb + Stribeck)^2 / 3 (uniform within the stiction
-    band); it fades as exp(-(qd / stribeck_velocity)^2) once the joint slides.
+    band), weighted by w = exp(-(qd / stribeck_velocity)^2) (1 at rest, 0 sliding).
+    memory 0: variance + w stiction, a fresh draw each sample. memory 1: variance
+    + w K stiction with K = w (K + 1) per sample: a stuck joint's friction is one unknown for
+    as long as it sticks; white noise of variance K s averages over K samples to the variance
+    s of that one unknown, so K counts the samples the joint has stuck. stuck (n,): K,
+    carried between calls.
     """
     count, n = qd.shape
     out = np.empty((count, n))
@@ -207,7 +213,9 @@ def joint_torque_variance(qd: np.ndarray, variance: np.ndarray, stiction: np.nda
             out[k, i] = variance[i]
             if stiction[i] > 0.0:
                 x = qd[k, i] / stribeck_velocity
-                out[k, i] += stiction[i] * np.exp(-x * x)
+                w = np.exp(-x * x)
+                stuck[i] = w * (memory * stuck[i] + 1.0)
+                out[k, i] += w * (stuck[i] if memory > 0.0 else 1.0) * stiction[i]
     return out
 
 
@@ -327,14 +335,15 @@ def acceleration_dynamics_kalman(q: np.ndarray, qd: np.ndarray, tau: np.ndarray,
                                  torque_variance: np.ndarray, velocity_variance: np.ndarray,
                                  q_f: float, delta: np.ndarray, force: np.ndarray,
                                  p: np.ndarray, threshold: float, stiction: np.ndarray,
-                                 stribeck_velocity: float) -> tuple:
+                                 stribeck_velocity: float, memory: float,
+                                 stuck: np.ndarray) -> tuple:
     """Run the kalman method's steady state over N samples in one compiled call.
 
     Fused: acceleration_residual, the tare, G = J^T S, the singularity flags, filter_mass,
     joint_torque_variance and dynamics_kalman on the unfiltered residual. Returns the
     wrenches (N, 6), singular flags (N,), the filter's delta, force and P, and the last
-    low-passed residual (what a tare takes). Start-up, tare and calibration windows run the
-    general (unfused) path.
+    low-passed residual (what a tare takes); `stuck` is updated in place. Start-up, tare and
+    calibration windows run the general (unfused) path.
     """
     jac, residual, correction, _, unfiltered, frames = acceleration_residual(
         q, qd, tau, dt, alpha, chain, bodies, compensation, m_bar, correct, correction_terms,
@@ -353,7 +362,8 @@ def acceleration_dynamics_kalman(q: np.ndarray, qd: np.ndarray, tau: np.ndarray,
     singular = smallest_singular_values(g) < threshold
     mass = filter_mass(frames[0], frames[1], chain[2], chain[3], bodies, compensation, m_bar,
                        correction_terms[3])
-    variance = joint_torque_variance(qd, torque_variance, stiction, stribeck_velocity)
+    variance = joint_torque_variance(qd, torque_variance, stiction, stribeck_velocity, memory,
+                                     stuck)
     forces, delta, force, p = dynamics_kalman(mass, g, unfiltered, dt, variance,
                                               velocity_variance, q_f, delta, force, p)
     wrench = np.zeros((count, 6))

@@ -27,11 +27,12 @@ def _data(synth, nominal, stuck=(), bias=0.0, duration=1.5, wrench=(2.0, -1.0, 3
     return d
 
 
-@pytest.mark.parametrize('components', [('force',), ('fz',), ('fx', 'fz')])
-def test_update_equals_batch_and_fused_with_stiction(nominal, synth, components):
+@pytest.mark.parametrize(('components', 'memory'), [(('force',), False), (('force',), True),
+                                                  (('fz',), False), (('fx', 'fz'), True)])
+def test_update_equals_batch_and_fused_with_stiction(nominal, synth, components, memory):
     d = _data(synth, nominal, stuck=(0,), bias=1.0)
     config = EstimatorConfig(stiction_torque=(2.0, 1.0, 1.0, 0.5), components=components,
-                             tare_duration=0.05)
+                             tare_duration=0.05, stiction_memory=memory)
     loop = make_estimator(nominal, config)
     expected = np.array([loop.update(d.t[k], d.q[k], d.qd[k], d.effort[k]).wrench
                          for k in range(len(d.t))])
@@ -104,6 +105,15 @@ def test_poorly_determined_when_every_joint_may_stick(nominal, synth):
     est = make_estimator(nominal, config)
     flags = [est.update(t[k], q[k], zero[k], effort[k]).flags for k in range(400)]
     assert 'poorly_determined' in flags[-1]
+    # With stiction_memory the friction of a joint stuck for K samples counts as one unknown:
+    # the force's covariance keeps growing instead of settling.
+    traces = {}
+    for memory in (False, True):
+        est = make_estimator(nominal, config.replace(stiction_memory=memory))
+        for k in range(400):
+            e = est.update(t[k], q[k], zero[k], effort[k])
+        traces[memory] = e.covariance_trace
+    assert traces[True] > 3.0 * traces[False]
     moving = _data(synth, nominal)
     est = make_estimator(nominal, EstimatorConfig(tare_duration=0.05))
     for k in range(600):

@@ -13,15 +13,30 @@ from ssarm_force_estimator.estimation.kernels import (
 )
 
 
-def test_joint_torque_variance_adds_the_stiction_band_near_zero_speed():
-    """variance + stiction exp(-(qd / v_s)^2): the full band at rest, nothing when sliding."""
-    qd = np.array([[0.0, 0.05, -0.05, 1.0]])
+def test_joint_torque_variance_grows_while_a_joint_sticks():
+    """variance + w K stiction, w = exp(-(qd / v_s)^2), K = w (K + 1); or K = 1 (memory 0)."""
+    qd = np.array([[0.0, 0.05, -0.05, 1.0]] * 3)
     base = np.array([0.1, 0.1, 0.1, 0.1])
     stiction = np.array([2.0, 2.0, 0.0, 2.0])
-    out = joint_torque_variance(qd, base, stiction, 0.05)
-    assert np.allclose(out, [[2.1, 0.1 + 2.0 * np.exp(-1.0), 0.1, 0.1]])
-    assert np.array_equal(joint_torque_variance(qd, base, np.zeros(4), 0.05),
-                          np.broadcast_to(base, (1, 4)))
+    stuck = np.zeros(4)
+    out = joint_torque_variance(qd, base, stiction, 0.05, 1.0, stuck)
+    w = np.exp(-1.0)
+    k1, k2 = w, w * (w + 1.0)
+    k3 = w * (k2 + 1.0)
+    assert np.allclose(out[:, 0], 0.1 + 2.0 * np.array([1.0, 2.0, 3.0]))   # at rest: K = 1, 2, 3
+    assert np.allclose(out[:, 1], 0.1 + 2.0 * w * np.array([k1, k2, k3]))
+    assert np.allclose(out[:, 2:], 0.1, atol=1e-12)                         # no band; sliding
+    assert np.allclose(stuck[:2], [3.0, k3])
+    # Carried between calls: the same as one call over the whole run.
+    again = np.zeros(4)
+    parts = [joint_torque_variance(qd[a:b], base, stiction, 0.05, 1.0, again) for a, b in
+             ((0, 1), (1, 3))]
+    assert np.allclose(np.concatenate(parts), out) and np.allclose(again, stuck)
+    assert np.array_equal(joint_torque_variance(qd, base, np.zeros(4), 0.05, 1.0, np.zeros(4)),
+                          np.broadcast_to(base, (3, 4)))
+    # memory 0: a fresh draw each sample, variance + w stiction.
+    fresh = joint_torque_variance(qd, base, stiction, 0.05, 0.0, np.zeros(4))
+    assert np.allclose(fresh[:, 0], 2.1) and np.allclose(fresh[:, 1], 0.1 + 2.0 * w)
 
 
 def test_dynamics_kalman_equals_the_textbook_velocity_and_wrench_filter():

@@ -22,6 +22,7 @@ it (a fresh process, wall clock, second of two runs: compiled kernels cached); g
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 import sys
 import time
@@ -72,8 +73,8 @@ def run_condition(model, condition: str, free, test, overrides: dict | None = No
     return estimator.update_batch(test.t + 1000.0, test.q, test.qd, test.effort)
 
 
-def time_tool(name: str, sim, free, directory: Path) -> list[float]:
-    """Write `free` as a bag and time `ssarm_calibrate` on it twice (wall clock, s)."""
+def time_tool(name: str, sim, free, directory: Path) -> list[tuple[float, float]]:
+    """Write `free` as a bag and time `ssarm_calibrate` on it twice: (wall, CPU) s."""
     import subprocess
 
     from ssarm_graph.sim_bag import write_bag
@@ -86,11 +87,16 @@ def time_tool(name: str, sim, free, directory: Path) -> list[float]:
     command = [sys.executable, '-m', 'ssarm_force_estimator.tools.calibrate', str(bag),
                '--urdf', str(pybullet_urdf(relative)), '--base-link', base, '--tip-link', tip,
                '-o', str(directory / 'calibration.yaml'), '--force', '--quiet']
+    import resource
+
     times = []
     for _ in range(2):
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         started = time.perf_counter()
         subprocess.run(command, check=True, stdout=subprocess.DEVNULL)
-        times.append(time.perf_counter() - started)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        times.append((time.perf_counter() - started,
+                      after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime))
     return times
 
 
@@ -147,7 +153,8 @@ def main(args: list[str] | None = None) -> int:
     if timing is not None:
         name, times = timing
         print(f'\nssarm_calibrate on {name}\'s {ns.free:g} s 1 kHz free-motion bag: '
-              f'{times[1]:.2f} s wall (first run {times[0]:.2f} s)')
+              f'{times[1][0]:.2f} s wall, {times[1][1]:.2f} s CPU (first run {times[0][0]:.2f} '
+              f's wall, {times[0][1]:.2f} s CPU); load average {os.getloadavg()[0]:.1f}')
     return 0
 
 

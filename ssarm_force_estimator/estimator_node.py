@@ -264,6 +264,8 @@ class EstimatorNode(Node):
                 if config.calibrating != self.estimator.calibrating:
                     self._event('calibrating_on' if config.calibrating else 'calibrating_off')
                 self.estimator.set_calibrating(config.calibrating)
+                if self.estimator.calibration_message:   # refused: the last model is kept
+                    self.get_logger().warning(self.estimator.calibration_message)
             else:
                 estimator = make_estimator(model, config)
                 estimator.calibrating = self.estimator.calibrating

@@ -408,8 +408,9 @@ def evaluate_bag(bag: Path, *, urdf: Path | None = None, base_link: str | None =
         qd = np.gradient(states.position, stamps_s, axis=0)
     try:
         estimator = make_estimator(model, config)
-    except ValueError as exc:
-        raise UsageError(f'estimator: {one_line(exc)}') from None
+    except ValueError as exc:   # name the params file: it may be a foreign calibration file
+        where = f' ({params_file})' if params_file is not None else ''
+        raise UsageError(f'estimator{where}: {one_line(exc)}') from None
     if calibration_bag is not None:
         calibrate(estimator, calibration_bag, topic, model.joint_names, progress)
     count = len(stamps_s)

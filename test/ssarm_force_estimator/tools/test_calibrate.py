@@ -157,4 +157,4 @@ def test_a_foreign_or_corrupt_calibration_file_is_refused(bags, tmp_path, capsys
         code = evaluate.main([str(bags['test']), '--params-file', str(path), '--quiet'])
         err = capsys.readouterr().err
         assert code == 2, err
-        assert reason in err and len(err.strip().splitlines()) == 1, err
+        assert reason in err and str(path) in err and len(err.strip().splitlines()) == 1, err

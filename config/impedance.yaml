@@ -31,7 +31,9 @@ ssarm_impedance:
     # --- motion -----------------------------------------------------------------------------
     tare:                      # re-zero the force estimate just above the table
       height: 0.005            # m above table.height where the approach pauses (0: no pause)
-      duration: 0.2            # s of pause (the estimator tares over its tare_duration)
+      settle_time: 0.0         # s still at the pause before the re-zeroing is requested
+      duration: 0.2            # s of pause after the request (the estimator tares over its
+      #                          tare_duration); the pause height is for the tool by the encoders
       service: /ssarm_estimator/tare  # std_srvs/Trigger; empty: no call
     move:
       velocity_scale: 0.25    # joint move to the start: fraction of the URDF velocity limits

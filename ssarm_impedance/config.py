@@ -74,7 +74,9 @@ PARAMS: dict[str, Param] = {
                                      'not taken for contact (max_force still applies) [m]'),
     'tare.height': Param(0.005, 'height above table.height where the approach pauses to '
                          're-zero the force estimate (0: no pause) [m]'),
-    'tare.duration': Param(0.2, 'length of that pause [s]'),
+    'tare.settle_time': Param(0.0, 'time still at the pause before the re-zeroing is '
+                              'requested (the arm settles) [s]'),
+    'tare.duration': Param(0.2, 'length of the pause after the request [s]'),
     'tare.service': Param('/ssarm_estimator/tare', 'std_srvs/Trigger called at the pause '
                           '(the estimator\'s tare; empty: none)', True),
     'move.velocity_scale': Param(0.25, 'joint-space move to the start: fraction of the joint '
@@ -161,6 +163,7 @@ class ImpedanceConfig:
     approach_max_depth: float = PARAMS['approach.max_depth'].default
     approach_contact_margin: float = PARAMS['approach.contact_margin'].default
     tare_height: float = PARAMS['tare.height'].default
+    tare_settle_time: float = PARAMS['tare.settle_time'].default
     tare_duration: float = PARAMS['tare.duration'].default
     tare_service: str = PARAMS['tare.service'].default
     move_velocity_scale: float = PARAMS['move.velocity_scale'].default
@@ -314,7 +317,7 @@ def validate(config: ImpedanceConfig, n_joints: int | None = None,
     for key in positive:
         if getattr(c, key) <= 0.0:
             reasons.append(f'{_param(key)} must be > 0, got {getattr(c, key)}')
-    for key in ('wipe_settle_time', 'tare_height', 'tare_duration'):
+    for key in ('wipe_settle_time', 'tare_height', 'tare_duration', 'tare_settle_time'):
         if getattr(c, key) < 0.0:
             reasons.append(f'{_param(key)} must be >= 0, got {getattr(c, key)}')
     if c.tare_height >= c.approach_height:

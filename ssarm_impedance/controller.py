@@ -147,9 +147,11 @@ class ImpedanceController:
         self.force_reference = 0.0
         self._z_contact = 0.0
         self._approach_from = np.zeros(3)
+        self._sag = 0.0   # tool below its command at the start of the approach [m]
         self._debounce = 0
         self._tared = False
         self._tare_request = False
+        self._tare_pending = False   # in the tare pause, the re-zeroing not yet requested
         self._joint_move: tuple[np.ndarray, np.ndarray, float] | None = None
         self._line: Line | None = None
         self._stroke = 0
@@ -352,6 +354,7 @@ class ImpedanceController:
             self.p_cmd = self._tool_position(self.q_cmd)
             if elapsed >= duration and np.allclose(self.q_cmd, q_to, atol=1e-6):
                 self._approach_from = self.p_cmd.copy()
+                self._sag = self._measured_sag()
                 self._debounce = 0
                 self._tared = False
                 self._set_phase(Phase.APPROACH)
@@ -360,7 +363,12 @@ class ImpedanceController:
         elif self.phase == Phase.TARE:
             if self.uses_force and self._contact_detected(force if fresh else None):
                 self._enter_contact(force, 0.0)
-            elif elapsed >= c.tare_duration:
+            elif self._tare_pending and elapsed >= c.tare_settle_time:
+                # Still for tare.settle_time: the arm has settled (backlash, friction) before
+                # the estimate is re-zeroed.
+                self._tare_pending = False
+                self._tare_request = True
+            elif not self._tare_pending and elapsed >= c.tare_settle_time + c.tare_duration:
                 self._approach_from = self.p_cmd.copy()
                 self._set_phase(Phase.APPROACH, 'force estimate re-zeroed')
         elif self.phase == Phase.CONTACT:
@@ -401,7 +409,8 @@ class ImpedanceController:
             self._command_position(line.position(elapsed))
             if elapsed >= line.duration:
                 self._tared = True
-                self._tare_request = True
+                self._tare_pending = c.tare_settle_time > 0.0
+                self._tare_request = not self._tare_pending
                 self._set_phase(Phase.TARE, f'{c.tare_height * 1000:.1f} mm above the table')
             return
         speed = c.approach_search_speed if self._tared else c.approach_speed
@@ -428,9 +437,24 @@ class ImpedanceController:
             return
         self._command_position(np.array([*self._approach_from[:2], z]))
 
+    def _measured_sag(self) -> float:
+        """How far the tool (by the encoders) is below its command along the normal [m].
+
+        A servo with play or a compliant arm hangs below its command (13 mm with the backlash of
+        the simulator's case C); the tare pause is meant to be tare.height above the table for
+        the tool, not for the command. Limited so that the pause stays between the table and
+        the start of the approach.
+        """
+        c = self.config
+        if self._q_measured is None:
+            return 0.0
+        sag = float(NORMAL @ (self.p_cmd - self._tool_position(self._q_measured)))
+        room = float(NORMAL @ self._approach_from) - c.table_height - c.tare_height
+        return min(max(sag, -c.tare_height), max(room, 0.0))
+
     def _tare_line(self) -> Line:
         c = self.config
-        end = np.array([*self._approach_from[:2], c.table_height + c.tare_height])
+        end = np.array([*self._approach_from[:2], c.table_height + c.tare_height + self._sag])
         return Line(self._approach_from, end, c.approach_speed, c.wipe_acceleration)
 
     def _approach_speed(self, elapsed: float) -> float:

@@ -157,3 +157,52 @@ def test_a_force_far_above_the_table_is_not_taken_for_contact(model, arm) -> Non
     assert controller._z_contact < 0.0  # the contact was found on the table, not in the air
     with pytest.raises(ValueError, match=r'contact_margin must be above tare\.height'):
         ImpedanceController(model, replace(config, approach_contact_margin=0.004))
+
+
+class SaggingArm:
+    """The kinematic arm with a play in joint 3 held at one flank (by gravity, say).
+
+    The tool hangs below its command, as with the simulator's backlash (case C).
+    """
+
+    def __init__(self, arm, play: float = 0.02) -> None:
+        self.arm, self.play = arm, np.array([0.0, 0.0, play, 0.0])
+        self.arm.q = self.arm.q - self.play
+        self.servo = self.arm.q + self.play
+
+    @property
+    def q(self):
+        return self.arm.q
+
+    def force(self) -> float:
+        return self.arm.force()
+
+    def position(self):
+        return self.arm.position()
+
+    def step(self, command, dt: float = DT) -> None:
+        self.servo = self.servo + (np.asarray(command) - self.servo) * (dt / self.arm.tau)
+        self.arm.q = self.servo - self.play
+
+
+def test_the_tare_pause_is_tare_height_above_the_table_for_the_tool_itself(model, arm) -> None:
+    sagging = SaggingArm(arm)
+    config = replace(SHORT, approach_height=0.03, tare_settle_time=0.1)
+    controller = ImpedanceController(model, config)
+    requested = None
+    for k in range(int(12.0 / DT)):
+        t = k * DT
+        out = controller.step(t, sagging.q, sagging.force(), t)
+        sagging.step(out.q, DT)
+        if out.tare_requested:
+            assert requested is None  # once
+            requested = (t, sagging.position()[2], out.target[2], sagging.force())
+            assert controller.phase == Phase.TARE
+        if out.phase in (Phase.DONE, Phase.ERROR):
+            break
+    assert out.phase == Phase.DONE
+    t, tool, command, force = requested
+    assert command - tool > 0.005  # the tool hangs well below its command...
+    assert tool == pytest.approx(config.tare_height, abs=5e-4)  # ...and pauses 5 mm up
+    assert force == 0.0
+    assert controller.first_contact_time > t  # the tare came first, then the contact

@@ -545,3 +545,28 @@ def check_saved(model: RobotModel, config: Any, size: int) -> None:
     if len(config.calibration_tare) != model.n:
         raise ValueError(f'calibration_tare has {len(config.calibration_tare)} values, the chain '
                          f'has {model.n} joints')
+
+
+INERTIA_FLOOR = 1e-4   # a body's rotational inertia is at least this share of the largest one's
+
+
+def dynamics_model(model: RobotModel) -> RobotModel:
+    """Return the model the estimator's dynamics use: `model`, or a copy with inertia floors.
+
+    A body with no mass or no rotational inertia about some axis (inertia-less URDF links,
+    a massless last link) can make M(q) singular: the filter would divide by zero. Such bodies
+    get an isotropic rotational inertia of INERTIA_FLOOR times the largest principal inertia of
+    the chain (1e-4: the model torque changes by that share of a link's inertial torque, far
+    below sensor noise); a model without such bodies is returned unchanged.
+    """
+    inertias = np.asarray(model.inertias, dtype=float)
+    principal = np.linalg.eigvalsh(0.5 * (inertias + np.swapaxes(inertias, -1, -2)))
+    floor = INERTIA_FLOOR * max(float(principal.max(initial=0.0)), 1e-6)
+    short = principal.min(axis=-1) < floor
+    if not short.any():
+        return model
+    import copy
+
+    padded = copy.copy(model)
+    padded.inertias = inertias + np.where(short, floor, 0.0)[:, None, None] * np.eye(3)
+    return padded

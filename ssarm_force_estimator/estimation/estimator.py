@@ -11,6 +11,7 @@ from ssarm_force_estimator.estimation.calibration import (
     Regressor,
     check_configurations,
     check_saved,
+    dynamics_model,
 )
 from ssarm_force_estimator.estimation.compensation import ResidualPipeline, Signals
 from ssarm_force_estimator.estimation.config import EstimatorConfig, component_indices
@@ -64,11 +65,12 @@ class Estimator:
         self._zeros = np.zeros(3 * n)   # the finiteness test of one sample (`update`)
         calibrating = (config.calibration != 'off' or config.calibrating
                        or bool(config.calibration_theta))
-        self.regressor = (Regressor(model, config.calibration_terms, config.coulomb_velocity,
+        dynamics = dynamics_model(model)   # inertia floors where the URDF has none
+        self.regressor = (Regressor(dynamics, config.calibration_terms, config.coulomb_velocity,
                                     config.stribeck_velocity)
                           if calibrating and config.calibration_terms else None)
         self.p = self.regressor.size if self.regressor is not None else 0
-        self.pipeline = ResidualPipeline(model, self.form, config.compensation, self.m_bar,
+        self.pipeline = ResidualPipeline(dynamics, self.form, config.compensation, self.m_bar,
                                          config.cutoff, self.regressor, config.filter_order)
         self.fit = CalibrationFit(self.regressor, n, config.calibration_ridge,
                                   self._check_mass_matrices if self.p else None)

@@ -10,6 +10,7 @@ from ssarm_force_estimator.estimation.calibration import (
     CalibrationFit,
     Regressor,
     check_configurations,
+    dynamics_model,
 )
 from ssarm_force_estimator.model import RobotModel
 
@@ -176,3 +177,29 @@ def test_a_saved_calibration_must_be_physical_and_of_this_chain(nominal, synth):
     other = RobotModel.from_urdf(synth.chain_urdf(4), 'base_link', 'tip')
     with pytest.raises(ValueError, match='joints'):
         make_estimator(other, EstimatorConfig().replace(**params))
+
+
+def test_an_inertia_less_link_gets_a_floor_and_no_estimate_is_non_finite(synth):
+    # The last link has no <inertial> at all: the URDF's M(q) is singular (zero last row).
+    text = synth.chain_urdf(6)
+    start = text.rindex('<link name="l6">')
+    stop = text.index('</link>', start) + len('</link>')
+    model = RobotModel.from_urdf(text[:start] + '<link name="l6"/>' + text[stop:],
+                                 'base_link', 'tip')
+    assert abs(np.linalg.det(model.mass_matrix(np.zeros(6)))) < 1e-12
+    dynamics = dynamics_model(model)
+    assert dynamics is not model and np.linalg.eigvalsh(
+        dynamics.mass_matrix(check_configurations(model))).min() > 0.0
+    sane = RobotModel.from_urdf(text, 'base_link', 'tip')
+    assert dynamics_model(sane) is sane                    # a complete URDF is not touched
+    free, loaded = _free_and_loaded(synth, model, synth.perturbed(model, 1.1))
+    for config in (EstimatorConfig(calibration='off'), EstimatorConfig(),
+                   EstimatorConfig(calibration='startup', calibration_duration=1.0)):
+        est = make_estimator(model, config)
+        if config.calibration == 'manual':
+            est.set_calibrating(True)
+            est.update_batch(free.t, free.q, free.qd, free.effort)
+            est.set_calibrating(False)
+            assert est.calibrated and not est.calibration_message
+        estimate = est.update_batch(loaded.t + 100.0, loaded.q, loaded.qd, loaded.effort)
+        assert np.all(np.isfinite(estimate)), config.calibration

@@ -24,6 +24,8 @@ ssarm_estimator:
     velocity_variance: [0.000001]  # (rad/s)^2: noise of the measured joint velocity
     learn_velocity_noise: true   # replace velocity_variance by what a free-motion calibration
     #                              measures (lag-2 covariance of the residual's difference)
+    learn_disturbance_noise: true  # replace disturbance_variance by the white joint torque
+    #                                a free-motion calibration measures (docs/calibration.md)
     # A joint slower than stribeck_velocity may stick; its friction is then anything within
     # +- its stiction band: a torque variance band^2 / 3 x exp(-(qd / stribeck_velocity)^2),
     # so the filter leans on the joints that move (docs/estimator.md, section 2c).
@@ -57,6 +59,8 @@ ssarm_estimator:
     coulomb_velocity: 0.01       # rad/s, smooth sign tanh(qd / v)
     stribeck_velocity: 0.05      # rad/s
     calibrating: false           # set true while the tool is free: ros2 param set ... true
+    calibration_file: ''         # loaded at start if it exists; ~/save_calibration writes it
+    #                              (ssarm_calibrate writes such files too: docs/calibration.md)
     max_gap: 0.1                 # s: a larger stamp step restarts the filters
 
     # --- contact (~/contact, ~/external_joint_torques; docs/ros.md) -------------------------

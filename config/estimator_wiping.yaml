@@ -2,9 +2,12 @@
 #   ssarm_estimator --ros-args --params-file config/estimator.yaml \
 #                   --params-file config/estimator_wiping.yaml
 # The task presses on a table whose normal is +z of base_link and controls only the normal force,
-# so it asks for that one component: with one unknown the 4 joints give 3 of redundancy, and a
-# stuck joint or a link disturbance costs less (docs/estimator.md, section 2c). The other
-# components are reported as 0 and not estimated. The default estimator stays [force].
+# so it may ask for that one component: with one unknown the 4 joints give 3 of redundancy, and
+# a stuck joint or a link disturbance costs less (docs/estimator.md, section 2c). The other
+# components are reported as 0 and not estimated; the default estimator stays [force].
+# Measured in the closed loop (calibrated, RMS error in % of 2 N, A / B / C / D): [fz] 5.3 /
+# 110 / 9.0 / 12.9 against [force] 6.0 / 144 / 6.4 / 47: better in A and D, worse in C, since
+# the table's friction along the stroke is a tangential force [fz] cannot represent.
 ssarm_estimator:
   ros__parameters:
     components: [fz]

@@ -12,7 +12,9 @@ the first 2 s, then up to ~12 N). The default estimator (kalman) is scored on th
 - none:       calibration off (nominal URDF, start-up tare);
 - startup 1s: calibration: startup over the test run's first 1.0 s (no force then);
 - calibrated: the free run with `calibrating` on first (what ssarm_calibrate fits);
-- calib. fixed noise: the same without the learned noise levels (learn_* off).
+- calib. fixed noise: the same without the learned noise levels (learn_* off);
+- true URDF + calib.: calibrated as above, but from the TRUE inertials (the reference: what is
+  left when the URDF's errors are gone; friction and offsets are still calibrated).
 Goals (issue 11): calibrated <= 4 % on each arm, start-up never worse than none, no non-finite.
 `--timing`: the free run of the first arm as a 1 kHz bag, `ssarm_calibrate` on it as a user runs
 it (a fresh process, wall clock, second of two runs: compiled kernels cached); goal < 10 s for
@@ -36,7 +38,7 @@ from arm_sim import ARMS, ArmError, ArmSimulator, pybullet_urdf, scripted_force
 
 from ssarm_force_estimator.estimation import EstimatorConfig, make_estimator
 
-CONDITIONS = ('none', 'startup 1s', 'calibrated', 'calib. fixed noise')
+CONDITIONS = ('none', 'startup 1s', 'calibrated', 'calib. fixed noise', 'true URDF + calib.')
 
 
 def score(estimate: np.ndarray, truth: np.ndarray, t: np.ndarray, skip: float
@@ -66,7 +68,7 @@ def run_condition(model, condition: str, free, test, overrides: dict | None = No
             changes['learn_disturbance_noise'] = False
     config = EstimatorConfig().replace(**changes)
     estimator = make_estimator(model, config)
-    if condition.startswith('calib'):
+    if condition.startswith(('calib', 'true')):
         estimator.set_calibrating(True)
         estimator.update_batch(free.t, free.q, free.qd, free.effort)
         estimator.set_calibrating(False)
@@ -135,7 +137,8 @@ def main(args: list[str] | None = None) -> int:
         simulated = time.perf_counter() - started
         results = {}
         for condition in CONDITIONS:
-            estimate = run_condition(sim.nominal, condition, free, test, overrides)
+            model = sim.true if condition.startswith('true') else sim.nominal
+            estimate = run_condition(model, condition, free, test, overrides)
             results[condition] = score(estimate, test.wrench, test.t, ns.skip)
         rows.append((name, sim.nominal.n, results, simulated))
         print(f'{name}: simulated {ns.free:g} + {ns.test:g} s in {simulated:.1f} s',

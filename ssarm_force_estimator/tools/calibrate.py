@@ -333,7 +333,7 @@ def run(ns: argparse.Namespace, progress: Progress) -> dict[str, Any]:
 def main(args: list[str] | None = None) -> int:
     """Calibrate; print the report (or JSON) and write the calibration file."""
     ns = build_parser().parse_args(args)
-    progress = Progress(not ns.quiet)
+    progress = Progress(not ns.quiet, 'ssarm_calibrate')
 
     def fail(text: str, code: int) -> int:
         progress.done()

@@ -36,8 +36,9 @@ class UsageError(Exception):
 class Progress:
     """A throttled one-line progress bar on stderr (silent when `enabled` is False)."""
 
-    def __init__(self, enabled: bool) -> None:
+    def __init__(self, enabled: bool, name: str = 'ssarm_evaluate') -> None:
         self.enabled = enabled
+        self.name = name
         self._last = 0.0
         self._shown = False
 
@@ -48,7 +49,7 @@ class Progress:
         self._last = now
         fraction = done / total if total else 1.0
         bar = '#' * int(30 * fraction)
-        print(f'\rssarm_evaluate: {phase:<10} [{bar:<30}] {100 * fraction:5.1f} %',
+        print(f'\r{self.name}: {phase:<10} [{bar:<30}] {100 * fraction:5.1f} %',
               end='', file=sys.stderr, flush=True)
         self._shown = True
 

@@ -198,6 +198,14 @@ def node_class(name: str) -> type:
     raise ValueError(f'unknown node {name!r}')
 
 
+def parameter_value(value: Any) -> Any:
+    """Return an override as a ROS parameter takes it: a list of numbers as doubles."""
+    if isinstance(value, list) and all(isinstance(x, int | float) and not isinstance(x, bool)
+                                       for x in value):
+        return [float(x) for x in value]
+    return value
+
+
 def make_nodes(specs: list[NodeSpec], context: Any) -> list[Any]:
     """Construct the nodes of `specs` in this process (for one executor), in order."""
     from rclpy.parameter import Parameter
@@ -207,7 +215,7 @@ def make_nodes(specs: list[NodeSpec], context: Any) -> list[Any]:
         for spec in specs:
             cli = ['--ros-args'] + [a for path in spec.params_files
                                     for a in ('--params-file', str(path))]
-            overrides = [Parameter(k, value=[float(x) for x in v] if isinstance(v, list) else v)
+            overrides = [Parameter(k, value=parameter_value(v))
                          for k, v in spec.overrides.items()]
             nodes.append(node_class(spec.name)(context=context, cli_args=cli,
                                                parameter_overrides=overrides))

@@ -69,6 +69,24 @@ def test_the_command_lines_carry_the_config_files_and_overrides() -> None:
     assert 'feedback:=none' in specs[1].ros_args()
 
 
+def test_in_process_overrides_keep_string_lists_and_make_numbers_doubles() -> None:
+    assert bringup.parameter_value(['fz']) == ['fz']
+    assert bringup.parameter_value([1, 2.5]) == [1.0, 2.5]
+    assert all(isinstance(x, float) for x in bringup.parameter_value([1, 2]))
+    assert bringup.parameter_value(3) == 3
+
+
+def test_an_in_process_estimator_takes_a_string_list_override(ros_context) -> None:
+    config = bringup.config_dir() / 'estimator.yaml'
+    specs = [bringup.NodeSpec('ssarm_estimator', [config], {'components': ['fz']})]
+    nodes = bringup.make_nodes(specs, ros_context)
+    try:
+        assert list(nodes[0].get_parameter('components').value) == ['fz']
+    finally:
+        for node in nodes:
+            node.destroy_node()
+
+
 def test_params_files_come_after_the_config_files_in_their_order() -> None:
     case_b, mine = ROOT / 'config' / 'case_b.yaml', Path('/tmp/mine.yaml')
     specs = {s.name: s for s in bringup.graph(extra_params_files={

@@ -82,7 +82,7 @@ def detect(estimator, config: EstimatorConfig, data: dict[str, np.ndarray]) -> n
     torques = np.zeros_like(data['q'])
     wrench = est.update_batch(data['t'], data['q'], data['qd'], data['effort'],
                               joint_torques=torques)
-    detector = ContactDetector.from_config(config, est.n, stiction_band(est))
+    detector = ContactDetector.for_estimator(config, est)
     return detector.update_batch(data['t'], np.linalg.norm(wrench[:, :3], axis=1), torques,
                                  data['qd'])
 

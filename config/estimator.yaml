@@ -74,6 +74,8 @@ ssarm_estimator:
     contact_noise_multiple: 8.0
     contact_release: 0.5
     contact_min_duration: 0.0      # s
+    contact_inertia_error: 0.02    # relative inertia error: a joint's threshold grows with the
+                                   # inertial torque M qdd (backlash impacts); 0: off
 
     # --- node -------------------------------------------------------------------------------
     # The arm (docs/ros.md): the urdf file if set, else robot_description (URDF XML), else the

@@ -34,7 +34,7 @@ from ssarm_force_estimator.estimation.calibration_file import (
     write_calibration_file,
 )
 from ssarm_force_estimator.estimation.config import NODE_NAME
-from ssarm_force_estimator.estimation.contact import ContactDetector, stiction_band
+from ssarm_force_estimator.estimation.contact import ContactDetector
 from ssarm_force_estimator.estimation.factory import warm_up
 from ssarm_force_estimator.model import RobotModel
 from ssarm_force_estimator.node_description import PARAMETERS as DESCRIPTION_PARAMETERS
@@ -91,6 +91,8 @@ DESCRIPTIONS = {
     'contact_noise_multiple': '~/contact: default joint threshold in standard deviations of '
                               'the residual noise r_v + disturbance_variance predict',
     'contact_release': '~/contact: a contact ends below this fraction of every threshold',
+    'contact_inertia_error': '~/contact: relative inertia error of the model; a joint\'s '
+                             'threshold grows with the inertial torque (0: off)',
     'contact_min_duration': '~/contact: a change only after its condition held this long, s',
     'urdf': 'URDF file of the arm (empty: robot_description, docs/ros.md)',
     **{name: text for name, (_, text) in DESCRIPTION_PARAMETERS.items()},
@@ -374,7 +376,7 @@ class EstimatorNode(Node):
 
     def _contact_detector(self, config: EstimatorConfig, estimator: Any) -> ContactDetector:
         """The detector of `config` for `estimator`, in the current contact state."""
-        detector = ContactDetector.from_config(config, estimator.n, stiction_band(estimator))
+        detector = ContactDetector.for_estimator(config, estimator)
         if self._detector is not None:
             detector.in_contact = self._detector.in_contact
         return detector

@@ -63,6 +63,9 @@ class EstimatorConfig:
     contact_noise_multiple: float = 8.0
     contact_release: float = 0.5
     contact_min_duration: float = 0.0
+    # Relative inertia error of the model (contact.py): a joint's threshold grows by this x the
+    # bound of its inertial torque error; 0: off.
+    contact_inertia_error: float = 0.02
     # A saved calibration (ssarm_calibrate, ~/save_calibration; estimation/calibration_file.py):
     # theta of calibration_terms, the tare, and the chain it belongs to.
     calibration_file: str = ''          # node: loaded at start, written by ~/save_calibration
@@ -117,6 +120,9 @@ class EstimatorConfig:
                              f'values; empty: from the noise settings), got '
                              f'{list(self.contact_torque_threshold)}: a threshold of zero or '
                              f'less would report contact always')
+        if not (math.isfinite(self.contact_inertia_error) and self.contact_inertia_error >= 0.0):
+            raise ValueError(f'contact_inertia_error must be >= 0 (a relative inertia error; 0: '
+                             f'off), got {self.contact_inertia_error}')
         if not 0.0 < self.contact_release <= 1.0:
             raise ValueError(f'contact_release must be in (0, 1] (the fraction of a threshold '
                              f'below which a contact ends), got {self.contact_release}')

@@ -9,10 +9,19 @@ once every signal has stayed below `release` x its threshold for `min_duration`.
 Joint thresholds (docs/ros.md): given in N m, or by default `noise_multiple` standard
 deviations of the residual noise the estimator's own noise model predicts: the joint torque
 sensor noise plus the unexplained torque, r_v + disturbance_variance, through the residual's
-low-pass. A joint slower than the Stribeck velocity may stick: its friction is then anything
-within +- its stiction band (the kalman's stiction model, `stiction_torque` or the calibrated
-Coulomb + Stribeck terms), which is added to that joint's threshold as
-band x exp(-(qd / stribeck_velocity)^2).
+low-pass. On top of that, two model uncertainties that vary with the motion:
+- Stiction: a joint slower than the Stribeck velocity may stick: its friction is then anything
+  within +- its stiction band (the kalman's stiction model, `stiction_torque` or the calibrated
+  Coulomb + Stribeck terms), added as band x exp(-(qd / stribeck_velocity)^2).
+- Inertia: the residual subtracts the model's inertial torque M(q) qdd, right only as far as M
+  is. With a relative inertia error `inertia_error` (-e M <= dM <= e M), joint i's error
+  |dM_i. a| is at most e sqrt(M_ii) sqrt(a^T M a) (Cauchy-Schwarz in the M metric); M is
+  bounded here by its diagonal `inertia` (the largest M_jj over the joint range,
+  `inertia_bound`) and a is the joint acceleration through the residual's own low-pass. So
+  joint i gets e sqrt(m_i) sqrt(sum_j m_j a_j^2) on top: nothing at constant velocity, a lot
+  while a joint crosses a backlash dead band and hits the flank. The force threshold is scaled
+  by the largest ratio (joint threshold with / without this term): the wrench is a linear map
+  of the same residual, so its error bound grows at most by that factor.
 """
 
 from __future__ import annotations
@@ -22,6 +31,7 @@ import math
 
 import numpy as np
 
+from ssarm_force_estimator.estimation.calibration import check_configurations
 from ssarm_force_estimator.estimation.config import EstimatorConfig
 from ssarm_force_estimator.estimation.estimator import joint_vector
 from ssarm_force_estimator.estimation.filters import lowpass_alpha, lowpass_noise_factor
@@ -53,14 +63,23 @@ def stiction_band(estimator: object) -> np.ndarray:
     return np.sqrt(3.0 * np.asarray(variance, dtype=float))   # uniform in +- band: band^2 / 3
 
 
+def inertia_bound(estimator: object) -> np.ndarray:
+    """The largest diagonal of M(q) (n,), kg m^2, over configurations within the joint limits."""
+    model = estimator.model  # type: ignore[attr-defined]
+    mass = model.mass_matrix(check_configurations(model))
+    return np.einsum('kii->ki', mass).max(axis=0)
+
+
 class ContactDetector:
     """Contact or not, one sample at a time (`update`) or over a batch (`update_batch`)."""
 
     def __init__(self, force_threshold: float, torque_thresholds: Sequence[float],
                  release: float = 0.5, min_duration: float = 0.0,
-                 stiction: Sequence[float] | None = None, stribeck_velocity: float = 0.05
-                 ) -> None:
+                 stiction: Sequence[float] | None = None, stribeck_velocity: float = 0.05,
+                 inertia: Sequence[float] | None = None, inertia_error: float = 0.0,
+                 cutoff: float = 40.0, filter_order: int = 2, max_gap: float = 0.1) -> None:
         torques = [float(v) for v in torque_thresholds]
+        n = len(torques)
         if not (math.isfinite(force_threshold) and force_threshold > 0.0):
             raise ValueError(f'contact_force_threshold must be a positive number (N), got '
                              f'{force_threshold}')
@@ -71,48 +90,104 @@ class ContactDetector:
             raise ValueError(f'contact_release must be in (0, 1], got {release}')
         if not (math.isfinite(min_duration) and min_duration >= 0.0):
             raise ValueError(f'contact_min_duration must be >= 0 s, got {min_duration}')
-        band = [0.0] * len(torques) if stiction is None else [float(v) for v in stiction]
-        if len(band) != len(torques) or not all(math.isfinite(v) and v >= 0.0 for v in band):
-            raise ValueError(f'stiction band must be {len(torques)} values >= 0, got {band}')
+        band = [0.0] * n if stiction is None else [float(v) for v in stiction]
+        if len(band) != n or not all(math.isfinite(v) and v >= 0.0 for v in band):
+            raise ValueError(f'stiction band must be {n} values >= 0, got {band}')
+        if not (math.isfinite(inertia_error) and inertia_error >= 0.0):
+            raise ValueError(f'contact_inertia_error must be >= 0 (a relative inertia error), '
+                             f'got {inertia_error}')
+        mass = [0.0] * n if inertia is None else [float(v) for v in inertia]
+        if len(mass) != n or not all(math.isfinite(v) and v >= 0.0 for v in mass):
+            raise ValueError(f'inertia must be {n} values >= 0 (kg m^2), got {mass}')
+        if filter_order not in (1, 2):
+            raise ValueError(f'filter order must be 1 or 2, got {filter_order}')
         self.force_threshold = float(force_threshold)
         self.torque_thresholds = tuple(torques)
         self.release = float(release)
         self.min_duration = float(min_duration)
         self.stiction = tuple(band)
         self.stribeck_velocity = float(stribeck_velocity)
+        self.inertia = tuple(mass)
+        self.inertia_error = float(inertia_error)
+        self.cutoff = float(cutoff)
+        self.filter_order = int(filter_order)
+        self.max_gap = float(max_gap)
         self._sticky = any(band)
+        self._inertial = self.inertia_error > 0.0 and any(mass)
+        # Joint i's inertial term is gain_i x sqrt(sum_j m_j a_j^2).
+        self._gain = tuple(self.inertia_error * math.sqrt(m) for m in mass)
         self.reset()
 
     @classmethod
     def from_config(cls, config: EstimatorConfig, n: int,
-                    stiction: Sequence[float] | None = None) -> ContactDetector:
+                    stiction: Sequence[float] | None = None,
+                    inertia: Sequence[float] | None = None) -> ContactDetector:
         """Build the detector of an estimator config (ValueError with the reason if bad)."""
         return cls(config.contact_force_threshold, torque_thresholds(config, n),
                    config.contact_release, config.contact_min_duration, stiction,
-                   config.stribeck_velocity)
+                   config.stribeck_velocity, inertia, config.contact_inertia_error,
+                   config.cutoff, config.filter_order, config.max_gap)
+
+    @classmethod
+    def for_estimator(cls, config: EstimatorConfig, estimator: object) -> ContactDetector:
+        """The detector of `config` for an estimator: its stiction band and inertia bound."""
+        inertia = inertia_bound(estimator) if config.contact_inertia_error > 0.0 else None
+        return cls.from_config(config, estimator.n,  # type: ignore[attr-defined]
+                               stiction_band(estimator), inertia)
 
     def reset(self) -> None:
-        """Forget the state: no contact."""
+        """Forget the state: no contact, the acceleration filter restarts."""
         self.in_contact = False
         self._since: float | None = None   # stamp since which the state has wanted to change
+        self._last_stamp: float | None = None
+        self._last_qd: list[float] | None = None
+        n = len(self.torque_thresholds)
+        self._acc1 = [0.0] * n             # the acceleration through the residual's low-pass
+        self._acc2 = [0.0] * n
+        self._alpha = (math.nan, 0.0)      # (dt, pole) of the last step
+
+    def _acceleration_norm(self, stamp: float, qd: Sequence[float]) -> float:
+        """Advance the acceleration filter; return sqrt(sum_j m_j a_j^2)."""
+        last, prev = self._last_stamp, self._last_qd
+        self._last_stamp, self._last_qd = stamp, list(qd)
+        step = 0.0 if last is None else stamp - last
+        if prev is None or not 0.0 < step <= self.max_gap:   # start or gap: at rest, qdd = 0
+            self._acc1 = [0.0] * len(self._acc1)
+            self._acc2 = [0.0] * len(self._acc2)
+            return 0.0
+        if self._alpha[0] != step:
+            self._alpha = (step, math.exp(-2.0 * math.pi * self.cutoff * step))
+        a = self._alpha[1]
+        b = 1.0 - a
+        acc1, acc2 = self._acc1, self._acc2
+        total = 0.0
+        second = self.filter_order == 2
+        for j, (rate, before, m) in enumerate(zip(qd, prev, self.inertia, strict=True)):
+            x = acc1[j] = a * acc1[j] + b * (rate - before) / step
+            if second:
+                x = acc2[j] = a * acc2[j] + b * x
+            total += m * x * x
+        return math.sqrt(total)
 
     def _level(self, force_norm: float, torque: Sequence[float], qd: Sequence[float] | None,
-               scale: float) -> bool:
+               scale: float, inertial: float) -> bool:
         """True if any signal is above scale x its threshold."""
-        if force_norm > scale * self.force_threshold:
-            return True
-        if self._sticky and qd is not None:
-            v = self.stribeck_velocity
-            for tau, threshold, band, rate in zip(torque, self.torque_thresholds, self.stiction,
-                                                  qd, strict=True):
-                x = rate / v
-                if abs(tau) > scale * (threshold + band * math.exp(-x * x)):
-                    return True
-            return False
-        for tau, threshold in zip(torque, self.torque_thresholds, strict=True):
-            if abs(tau) > scale * threshold:
-                return True
-        return False
+        sticky = self._sticky and qd is not None
+        v = self.stribeck_velocity
+        ratio = 1.0   # the largest joint threshold with / without the inertial term
+        above = False
+        for j, (tau, threshold) in enumerate(zip(torque, self.torque_thresholds, strict=True)):
+            level = threshold
+            if sticky:
+                x = qd[j] / v  # type: ignore[index]
+                level += self.stiction[j] * math.exp(-x * x)
+            if inertial:
+                extra = self._gain[j] * inertial
+                level += extra
+                ratio = max(ratio, 1.0 + extra / threshold)
+            if abs(tau) > scale * level:
+                above = True
+        return above or force_norm > scale * ratio * self.force_threshold
 
     def update(self, stamp: float, force_norm: float, torque: Sequence[float],
                qd: Sequence[float] | None = None) -> bool:
@@ -120,12 +195,14 @@ class ContactDetector:
 
         force_norm: |F| of the tool force estimate (0 when it is not usable, e.g. singular);
         torque: the external joint torques (n,), N m; qd: the joint velocities (for the
-        stiction band; None: no band).
+        stiction band and the inertial term; None: neither).
         """
-        if self.in_contact:
-            wants = not self._level(force_norm, torque, qd, self.release)   # all below release
+        inertial = (self._acceleration_norm(stamp, qd) if self._inertial and qd is not None
+                    else 0.0)
+        if self.in_contact:   # all below release
+            wants = not self._level(force_norm, torque, qd, self.release, inertial)
         else:
-            wants = self._level(force_norm, torque, qd, 1.0)
+            wants = self._level(force_norm, torque, qd, 1.0, inertial)
         if not wants:
             self._since = None
             return self.in_contact

@@ -10,6 +10,7 @@ import pytest
 from ssarm_force_estimator.estimation import EstimatorConfig, make_estimator
 from ssarm_force_estimator.estimation.contact import (
     ContactDetector,
+    inertia_bound,
     residual_noise_std,
     stiction_band,
     torque_thresholds,
@@ -65,6 +66,8 @@ def test_a_slow_joint_gets_its_stiction_band_on_top() -> None:
     ({'contact_noise_multiple': 0.0}, 'contact_noise_multiple must be a positive'),
     ({'contact_release': 1.5}, 'contact_release must be in'),
     ({'contact_min_duration': -0.1}, 'contact_min_duration'),
+    ({'contact_inertia_error': -0.01}, 'contact_inertia_error must be >= 0'),
+    ({'contact_inertia_error': float('nan')}, 'contact_inertia_error must be >= 0'),
 ])
 def test_non_positive_thresholds_are_rejected_with_the_reason(kwargs, reason) -> None:
     with pytest.raises(ValueError, match=reason):
@@ -140,3 +143,64 @@ def test_joint_torque_is_the_external_torque_j_transpose_f(nominal) -> None:
                               else gravity - expected)
     assert np.allclose(estimate.joint_torque, expected, atol=1e-6)
     assert np.allclose(estimate.wrench[:3], force, atol=1e-6)
+
+
+def _ramp(stamps: np.ndarray, acceleration: float) -> np.ndarray:
+    """Joint velocities (N, 2): joint 1 at constant acceleration, joint 2 at rest."""
+    return np.stack([acceleration * stamps, np.zeros_like(stamps)], axis=1)
+
+
+def test_the_inertial_term_raises_every_joint_threshold_while_the_arm_accelerates() -> None:
+    # m = (4, 1) kg m^2, e = 0.05: at a = 10 rad/s^2 on joint 1, sqrt(sum m a^2) = 20, so
+    # joint 1 gets 0.05 x 2 x 20 = 2 N m and joint 2 (at rest) 0.05 x 1 x 20 = 1 N m on top.
+    make = lambda: ContactDetector(5.0, [0.5, 0.5], inertia=[4.0, 1.0],  # noqa: E731
+                                   inertia_error=0.05, cutoff=40.0)
+    stamps = np.arange(200) * 1e-3
+    torque = np.tile([0.0, 1.2], (200, 1))   # 1.2 N m on joint 2: above 0.5, below 1.5
+    torque[:50] = 0.0                        # from 50 ms on (the filtered acceleration has risen)
+    assert not make().update_batch(stamps, np.zeros(200), torque, _ramp(stamps, 10.0)).any()
+    # At constant velocity (no acceleration) the same torque is a contact at once.
+    moving = np.tile([0.3, 0.0], (200, 1))
+    flags = make().update_batch(stamps, np.zeros(200), torque, moving)
+    assert flags[50:].all() and not flags[:50].any()
+    # Off (inertia_error 0, or no inertia given): the plain threshold.
+    off = ContactDetector(5.0, [0.5, 0.5], inertia=[4.0, 1.0], inertia_error=0.0)
+    assert off.update_batch(stamps, np.zeros(200), torque, _ramp(stamps, 10.0))[50:].all()
+    # The force threshold grows by the largest joint ratio: (0.5 + 2) / 0.5 = 5 -> 25 N.
+    force = np.where(stamps >= 0.05, 20.0, 0.0)
+    assert not make().update_batch(stamps, force, np.zeros((200, 2)), _ramp(stamps, 10.0)).any()
+    assert make().update_batch(stamps, force, np.zeros((200, 2)), moving)[50:].all()
+
+
+def test_a_gap_restarts_the_acceleration_filter() -> None:
+    detector = ContactDetector(5.0, [0.5], inertia=[1.0], inertia_error=0.05, max_gap=0.1)
+    assert not detector.update(0.0, 0.0, [0.0], [0.0])
+    # 1 s later at 1 rad/s: a step over a gap is no acceleration, so 0.6 N m is contact.
+    assert detector.update(1.0, 0.0, [0.6], [1.0])
+
+
+def test_batch_equals_one_sample_at_a_time_with_the_inertial_term() -> None:
+    rng = np.random.default_rng(1)
+    stamps = np.cumsum(rng.uniform(0.5e-3, 1.5e-3, 3000))
+    force = np.abs(rng.normal(0.0, 2.0, 3000))
+    torque = rng.normal(0.0, 0.6, (3000, 3))
+    qd = np.cumsum(rng.normal(0.0, 0.02, (3000, 3)), axis=0)
+    make = lambda: ContactDetector(4.0, [1.0, 1.2, 0.8], 0.6, 0.0, [0.5, 0.0, 0.3],  # noqa: E731
+                                   inertia=[2.0, 1.0, 0.5], inertia_error=0.05)
+    one = make()
+    expected = [one.update(t, f, tau, v)
+                for t, f, tau, v in zip(stamps, force, torque, qd, strict=True)]
+    assert make().update_batch(stamps, force, torque, qd).tolist() == expected
+    assert 0 < sum(expected) < 3000
+
+
+def test_inertia_bound_is_the_largest_diagonal_over_the_joint_range(nominal) -> None:
+    estimator = make_estimator(nominal, EstimatorConfig())
+    bound = inertia_bound(estimator)
+    assert bound.shape == (nominal.n,)
+    assert np.all(bound >= np.diag(nominal.mass_matrix(np.zeros(nominal.n))) - 1e-12)
+    assert np.all(bound > 0.0)
+    detector = ContactDetector.for_estimator(EstimatorConfig(), estimator)
+    assert np.allclose(detector.inertia, bound)
+    off = ContactDetector.for_estimator(EstimatorConfig(contact_inertia_error=0.0), estimator)
+    assert not any(off.inertia)

@@ -58,6 +58,9 @@ ssarm_estimator:
     calibration_ridge: 0.0001
     coulomb_velocity: 0.01       # rad/s, smooth sign tanh(qd / v)
     stribeck_velocity: 0.05      # rad/s
+    # A free-motion calibration chooses the pair (coulomb <= stribeck) from these by the
+    # held-out residual of its fit (docs/calibration.md); [] keeps the two above.
+    calibration_friction_velocities: [0.0025, 0.005, 0.01, 0.02, 0.05]
     calibrating: false           # set true while the tool is free: ros2 param set ... true
     calibration_file: ''         # loaded at start if it exists; ~/save_calibration writes it
     #                              (ssarm_calibrate writes such files too: docs/calibration.md)

@@ -75,6 +75,9 @@ DESCRIPTIONS = {
     'calibration_ridge': 'relative ridge of the calibration fit',
     'coulomb_velocity': 'velocity scale of the smooth Coulomb sign tanh(qd / v), rad/s',
     'stribeck_velocity': 'Stribeck velocity of the calibration regressor, rad/s',
+    'calibration_friction_velocities': 'candidate coulomb / stribeck velocities a free-motion '
+                                       'calibration chooses from by its held-out residual, '
+                                       'rad/s (empty: keep the configured ones)',
     'calibrating': 'true while the tool is known to be free: the model residual is learned',
     'calibration_file': 'calibration loaded at start if it exists; ~/save_calibration writes '
                         'what was learned there (docs/calibration.md)',

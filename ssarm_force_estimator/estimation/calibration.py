@@ -50,17 +50,30 @@ PRIOR_WEIGHTS = 10.0 ** np.arange(0.0, 9.0)   # candidate prior weights (1 = whi
 CHECK_CONFIGURATIONS = 64   # configurations at which the calibrated M(q) is checked
 MIN_PRIOR_SPEED = 0.1       # rad/s: speed scale of the viscous prior at least
 EXCITED = 0.5               # a parameter is "excited" when the data set over half its value
+# Candidate friction shape velocities (rad/s) of the coulomb / stribeck columns; the fit keeps
+# the pair (v_c, v_s >= v_c) whose cross-validated residual is least (calibration_friction_
+# velocities; the configured pair always competes).
+FRICTION_VELOCITIES = (0.0025, 0.005, 0.01, 0.02, 0.05)
 
 
 class Regressor:
     """Build Y(q, qd) (..., n, p) for a chain and a selection of terms."""
 
     def __init__(self, model: RobotModel, terms: tuple[str, ...], coulomb_velocity: float,
-                 stribeck_velocity: float = 0.05) -> None:
+                 stribeck_velocity: float = 0.05,
+                 friction_velocities: tuple[float, ...] = ()) -> None:
         self.model = model
         self.terms = tuple(terms)
         self.coulomb_velocity = coulomb_velocity
         self.stribeck_velocity = stribeck_velocity
+        # Candidate (v_c, v_s) pairs a fit chooses from: only with both friction shapes fitted.
+        self.friction_pairs: list[tuple[float, float]] = []
+        if friction_velocities and 'coulomb' in self.terms and 'stribeck' in self.terms:
+            grid = sorted(set(float(v) for v in friction_velocities))
+            pairs = {(c, s) for c in grid for s in grid if s >= c}
+            pairs.add((float(coulomb_velocity), float(stribeck_velocity)))
+            self.friction_pairs = sorted(pairs)
+        self._coulombs = sorted({c for c, _ in self.friction_pairs})
         n = model.n
         sizes = {'offset': n, 'gravity': 4 * n, 'inertia': n, 'viscous': n, 'coulomb': n,
                  'stribeck': n}
@@ -201,6 +214,47 @@ class Regressor:
         return np.concatenate(blocks, axis=-1)
 
 
+    def shapes(self, qd: np.ndarray) -> np.ndarray:
+        """Return the candidate friction shapes (..., n, S) of each joint's own speed.
+
+        Columns: tanh(qd / v_c) per candidate v_c, then tanh(qd / v_c) exp(-(qd / v_s)^2) per
+        candidate pair (`friction_pairs`); S = 0 without candidates.
+        """
+        qd = np.asarray(qd, dtype=float)
+        if not self.friction_pairs:
+            return np.zeros((*qd.shape, 0))
+        signs = {c: np.tanh(qd / c) for c in self._coulombs}
+        columns = [signs[c] for c in self._coulombs]
+        columns += [signs[c] * np.exp(-(qd / v) ** 2) for c, v in self.friction_pairs]
+        return np.stack(columns, axis=-1)
+
+    def candidate_index(self, k: int) -> np.ndarray:
+        """Return (n, p) indices into [Y_i, shapes_i] giving joint i's regressor row for pair k.
+
+        Joint i's own coulomb and stribeck columns are taken from the shapes of pair k; every
+        other column (and the other joints' friction columns, zero in row i) from Y.
+        """
+        n, p = self.model.n, self.size
+        index = np.tile(np.arange(p), (n, 1))
+        where = self.slices()
+        c, _ = self.friction_pairs[k]
+        joints = np.arange(n)
+        index[joints, where['coulomb'].start + joints] = p + self._coulombs.index(c)
+        index[joints, where['stribeck'].start + joints] = p + len(self._coulombs) + k
+        return index
+
+    def select(self, ext: np.ndarray, k: int) -> np.ndarray:
+        """Return Y (..., n, p) for pair k from ext = [Y, shapes] (..., n, p + S)."""
+        index = self.candidate_index(k)
+        return np.take_along_axis(ext, np.broadcast_to(index, (*ext.shape[:-1], self.size)),
+                                  axis=-1)
+
+    def set_friction_velocities(self, coulomb_velocity: float, stribeck_velocity: float) -> None:
+        """Use another friction shape (a fit chose it); theta's meaning changes with it."""
+        self.coulomb_velocity = float(coulomb_velocity)
+        self.stribeck_velocity = float(stribeck_velocity)
+        self._terms_cache = None
+
     def correction_terms(self, theta: np.ndarray | None) -> tuple:
         """Return theta split per term for kernels.model_correction (zeros where absent)."""
         key = None if theta is None else np.asarray(theta, dtype=float).tobytes()
@@ -269,6 +323,9 @@ class FitReport:
     blocks: int = 0
     refused: str = ''                # why the fit was refused ('' if accepted)
     min_mass_eigenvalue: float = float('nan')
+    coulomb_velocity: float = float('nan')    # the friction shape velocities fitted with
+    stribeck_velocity: float = float('nan')
+    friction_errors: dict = field(default_factory=dict)   # (v_c, v_s): held-out error share
 
 
 class CalibrationFit:
@@ -282,6 +339,9 @@ class CalibrationFit:
                  mass_matrices: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
         self.regressor = regressor
         self.size = regressor.size if regressor is not None else 0
+        pairs = regressor.friction_pairs if regressor is not None else []
+        # The candidate friction shapes' columns ride along in the normal equations.
+        self.extra = (len(regressor._coulombs) + len(pairs)) if pairs else 0
         self.n = n
         self.ridge = ridge
         self.mass_matrices = mass_matrices
@@ -294,16 +354,23 @@ class CalibrationFit:
         self.block_samples = BLOCK_SAMPLES
         self.count = 0
 
-    def _new_block(self) -> _Block:
-        n, p = self.n, self.size
+    def _new_block(self, size: int | None = None) -> _Block:
+        n, p = self.n, self.size + self.extra if size is None else size
         return _Block(np.zeros((n, p, p)), np.zeros((n, p)), np.zeros(n))
 
-    def add(self, regressor: np.ndarray, target: np.ndarray) -> None:
-        """Add N consecutive samples: regressor (N, n, p), target (N, n)."""
+    def add(self, regressor: np.ndarray, target: np.ndarray,
+            shapes: np.ndarray | None = None) -> None:
+        """Add N consecutive samples: regressor (N, n, p), target (N, n).
+
+        With candidate friction shapes (`extra` > 0), `shapes` (N, n, extra) are their
+        (low-passed) columns, `Regressor.shapes`.
+        """
         count = regressor.shape[0]
         self.count += count
         if self.size == 0:
             return
+        if self.extra:
+            regressor = np.concatenate([regressor, shapes], axis=-1)
         k = 0
         while k < count:
             if not self.blocks or self.blocks[-1].count >= self.block_samples:
@@ -327,19 +394,23 @@ class CalibrationFit:
 
     # --- solving ----------------------------------------------------------------------------
 
-    def _totals(self) -> _Block:
-        total = self._new_block()
-        for block in self.blocks:
+    def _totals(self, blocks: list[_Block]) -> _Block:
+        total = self._new_block(self.size)
+        for block in blocks:
             total = total.merge(block)
         return total
 
-    def solve(self) -> np.ndarray | None:
-        """Return theta, or None if the fit is refused (`report.refused` says why)."""
-        if self.size == 0 or self.count == 0 or not self.blocks:
-            self.report = None
-            return np.zeros(self.size)
+    def _project(self, block: _Block, k: int) -> _Block:
+        """Return the block's normal equations for friction pair k (size p)."""
+        index = self.regressor.candidate_index(k)
+        rows = np.arange(self.n)[:, None, None]
+        normal = block.normal[rows, index[:, :, None], index[:, None, :]]
+        rhs = np.take_along_axis(block.rhs, index, axis=1)
+        return _Block(normal, rhs, block.square.copy(), block.count)
+
+    def _prior(self, total: _Block) -> tuple[np.ndarray, np.ndarray]:
+        """Return (prior scales, first-pass joint weights) from the totals."""
         reg = self.regressor
-        total = self._totals()
         samples = max(total.count, 1)
         torque_rms = np.sqrt(total.square / samples)
         velocity_rms = np.ones(self.n)
@@ -347,18 +418,57 @@ class CalibrationFit:
         if 'viscous' in where:
             rows = np.arange(where['viscous'].start, where['viscous'].stop)
             velocity_rms = np.sqrt(total.normal[np.arange(self.n), rows, rows] / samples)
-        scales = reg.prior_scales(torque_rms, velocity_rms)
+        return (reg.prior_scales(torque_rms, velocity_rms),
+                1.0 / np.maximum(total.square / samples, 1e-12))
+
+    def _select_friction(self) -> tuple[int, dict]:
+        """Return the friction pair with the least cross-validated residual, and the errors.
+
+        Every pair is fitted with the same (first-pass) joint weights and prior scales, and
+        scored by the h-block held-out error of its best prior weight, as a share of the
+        nominal residual: the shape that predicts the blocks it was not fitted on wins.
+        """
+        pairs = self.regressor.friction_pairs
+        errors = {}
+        for k in range(len(pairs)):
+            blocks = [self._project(b, k) for b in self.blocks]
+            scales, weights = self._prior(self._totals(blocks))
+            _, error = self._cross_validated(blocks, weights, scales)
+            errors[pairs[k]] = error
+        best = min(range(len(pairs)), key=lambda k: errors[pairs[k]])
+        return best, errors
+
+    def solve(self) -> np.ndarray | None:
+        """Return theta, or None if the fit is refused (`report.refused` says why).
+
+        With candidate friction shapes the pair is chosen first (`_select_friction`) and the
+        regressor switched to it (`Regressor.set_friction_velocities`).
+        """
+        reg = self.regressor
+        self.selected = ((reg.coulomb_velocity, reg.stribeck_velocity) if reg is not None
+                         else None)
+        if self.size == 0 or self.count == 0 or not self.blocks:
+            self.report = None
+            return np.zeros(self.size)
+        blocks, errors = self.blocks, {}
+        if self.extra:
+            k, errors = self._select_friction()
+            blocks = [self._project(b, k) for b in self.blocks]
+            self.selected = reg.friction_pairs[k]
+        total = self._totals(blocks)
+        scales, weights = self._prior(total)
+        nominal_var = 1.0 / weights
         lower, upper = reg.bounds()
-        nominal_var = np.maximum(total.square / samples, 1e-12)
-        weights = 1.0 / nominal_var
-        theta, lam = self._fit(weights, scales, lower, upper)
+        theta, lam = self._fit(weights, scales, lower, upper, blocks)
         after = self._residual_var(total, theta)
         # Second pass: weight each joint by what the fitted model leaves unexplained on it.
         weights = 1.0 / np.maximum(after, 1e-4 * nominal_var + 1e-12)
-        theta, lam = self._fit(weights, scales, lower, upper)
-        theta, refused, min_eig = self._check(theta, weights, scales, lower, upper, lam)
+        theta, lam = self._fit(weights, scales, lower, upper, blocks)
+        theta, refused, min_eig = self._check(theta, weights, scales, lower, upper, lam, blocks)
         self.report = self._report(total, theta, weights, scales, lam, lower, upper, refused,
                                    min_eig)
+        self.report.coulomb_velocity, self.report.stribeck_velocity = self.selected
+        self.report.friction_errors = errors
         return None if refused else theta
 
     def _residual_var(self, total: _Block, theta: np.ndarray) -> np.ndarray:
@@ -374,30 +484,38 @@ class CalibrationFit:
         g = (weights @ block.rhs) * scales
         return a, g, float(weights @ block.square)
 
-    def _fit(self, weights: np.ndarray, scales: np.ndarray, lower: np.ndarray,
-             upper: np.ndarray) -> tuple[np.ndarray, float]:
-        """Return (theta, prior weight): cross-validated weight, then the bounded solve."""
-        parts = [self._scaled(b, weights, scales) for b in self.blocks]
+    def _cross_validated(self, blocks: list[_Block], weights: np.ndarray, scales: np.ndarray
+                         ) -> tuple[float, float]:
+        """Return (prior weight, its held-out error share) for these blocks and weights."""
+        parts = [self._scaled(b, weights, scales) for b in blocks]
         a = sum(p[0] for p in parts)
         g = sum(p[1] for p in parts)
         floor = self.ridge * max(float(np.trace(a)) / self.size, 1e-300)
         candidates = np.maximum(PRIOR_WEIGHTS, floor)
-        lam = self._cross_validate(parts, a, g, candidates)
+        lam, error = self._cross_validate(parts, a, g, candidates)
+        return lam, error
+
+    def _fit(self, weights: np.ndarray, scales: np.ndarray, lower: np.ndarray,
+             upper: np.ndarray, blocks: list[_Block]) -> tuple[np.ndarray, float]:
+        """Return (theta, prior weight): cross-validated weight, then the bounded solve."""
+        lam, _ = self._cross_validated(blocks, weights, scales)
         if not np.isfinite(lam):
             return np.zeros(self.size), lam
+        a, g, _ = self._scaled(self._totals(blocks), weights, scales)
         phi = _bounded_solve(a, g, lam, lower / scales, upper / scales)
         return phi * scales, lam
 
     def _cross_validate(self, parts: list, a: np.ndarray, g: np.ndarray,
-                        candidates: np.ndarray) -> float:
+                        candidates: np.ndarray) -> tuple[float, float]:
         """Return the prior weight with the least held-out error (inf: no correction wins).
 
         h-block: each block is predicted by a fit on the blocks that are not its neighbours
         (a neighbour shares the held-out block's motion). Too few blocks: the largest weight.
+        Also return that error as a share of the nominal (uncorrected) one.
         """
         count = len(parts)
         if count < 3:
-            return float(candidates[-1])
+            return float(candidates[-1]), 1.0
         gap = 1 if count >= 6 else 0
         errors = np.zeros(len(candidates))
         nominal = 0.0
@@ -413,10 +531,11 @@ class CalibrationFit:
                 errors[c] += c_b - 2.0 * phi @ g_b + phi @ a_b @ phi
             nominal += c_b
         best = int(np.argmin(errors))
-        return float(candidates[best]) if errors[best] < nominal else float('inf')
+        share = float(min(errors[best], nominal) / max(nominal, 1e-300))
+        return (float(candidates[best]) if errors[best] < nominal else float('inf')), share
 
     def _check(self, theta: np.ndarray, weights: np.ndarray, scales: np.ndarray,
-               lower: np.ndarray, upper: np.ndarray, lam: float
+               lower: np.ndarray, upper: np.ndarray, lam: float, blocks: list[_Block]
                ) -> tuple[np.ndarray, str, float]:
         """Check theta finite and M(q) positive definite; else refit without the inertia term.
 
@@ -433,9 +552,7 @@ class CalibrationFit:
         if where is not None and np.isfinite(lam):   # keep the nominal inertia, refit the rest
             lo, hi = lower.copy(), upper.copy()
             lo[where] = hi[where] = 0.0
-            parts = [self._scaled(b, weights, scales) for b in self.blocks]
-            a = sum(p[0] for p in parts)
-            g = sum(p[1] for p in parts)
+            a, g, _ = self._scaled(self._totals(blocks), weights, scales)
             theta = _bounded_solve(a, g, lam, lo / scales, hi / scales) * scales
             smallest = _smallest_eigenvalue(self.mass_matrices(theta))
             if smallest > 0.0:

@@ -41,6 +41,8 @@ class Signals:
     # and, while a fit collects samples, the unfiltered residual without Y theta and Y itself.
     unfiltered_model: np.ndarray | None = None      # (N, n)
     unfiltered_regressor: np.ndarray | None = None  # (N, n, p)
+    # While a fit collects samples: L[the candidate friction shapes] (N, n, S), Regressor.shapes
+    shapes: np.ndarray | None = None
 
 
 class ResidualPipeline:
@@ -87,6 +89,27 @@ class ResidualPipeline:
                 self.kernel_state[4] = self.state['c2']
                 self.kernel_primed[4] = True
 
+    def reshape(self, k: int, sig: Signals | None = None, start: int = 0,
+                qd: np.ndarray | None = None) -> None:
+        """The regressor switched to friction pair k: L[Y] takes that pair's shape columns.
+
+        So do L[Y]'s filter states and, from sample `start` on, sig's L[Y] and Y (qd: the
+        chunk's velocities). L[shape] was filtered alongside L[Y] (`_shapes`), so nothing restarts.
+        """
+        reg = self.regressor
+        if self.state is not None:
+            for ly, ls in (('ly', 'ls'), ('ly2', 'ls2')):
+                if ly in self.state and ls in self.state:
+                    self.state[ly] = reg.select(
+                        np.concatenate([self.state[ly], self.state[ls]], axis=-1), k)
+        if sig is None or sig.regressor is None or sig.shapes is None:
+            return
+        sig.regressor[start:] = reg.select(
+            np.concatenate([sig.regressor[start:], sig.shapes[start:]], axis=-1), k)
+        if sig.unfiltered_regressor is not None:
+            sig.unfiltered_regressor[start:] = reg.select(np.concatenate(
+                [sig.unfiltered_regressor[start:], reg.shapes(qd[start:])], axis=-1), k)
+
     def regressor_states(self) -> tuple[np.ndarray | None, np.ndarray | None]:
         """Return the filter states of L[Y] (first and second section), if tracked."""
         if self.state is None:
@@ -110,6 +133,18 @@ class ResidualPipeline:
         use_regressor = self.size > 0 and (keep_regressor or bool(theta.any()))
         run = self._run_acceleration if self.form == 'acceleration' else self._run_momentum
         return run(dt, alpha, q, qd, tau, theta, keep_regressor, use_regressor, fresh, st)
+
+    def _shapes(self, qd: np.ndarray, alpha: np.ndarray, fresh: bool,
+                st: dict[str, np.ndarray], new_state: dict[str, np.ndarray]
+                ) -> np.ndarray | None:
+        """Return L[candidate friction shapes] (N, n, S), filtered as L[Y] is; None if none."""
+        if not self.regressor.friction_pairs:
+            return None
+        out = self.regressor.shapes(qd)
+        for name in ('ls', 'ls2')[:self.order]:
+            out = lowpass(out, alpha, st[name] if not fresh and name in st else out[0])
+            new_state[name] = out[-1].copy()
+        return out
 
     def _kernel_arguments(self, alpha: np.ndarray, theta: np.ndarray, correct: bool) -> tuple:
         """kernels.acceleration_residual's arguments after (q, qd, tau, dt)."""
@@ -151,8 +186,9 @@ class ResidualPipeline:
             q, *(np.ascontiguousarray(v, dtype=float) for v in (qd, tau)), dt,
             *self._kernel_arguments(alpha, theta, use_regressor and not keep_regressor))
         new_state: dict[str, np.ndarray] = {}
-        ly = unfiltered_model = unfiltered_regressor = None
+        ly = unfiltered_model = unfiltered_regressor = shapes = None
         if use_regressor and keep_regressor:
+            shapes = self._shapes(qd, alpha, fresh, st, new_state)
             y = self.regressor(q, qd, qdd_raw)
             unfiltered_model, unfiltered_regressor = unfiltered, y
             unfiltered = unfiltered + y @ theta
@@ -178,7 +214,7 @@ class ResidualPipeline:
                        qdd=qdd_f, tau=tau, dt=dt, unfiltered=unfiltered, frames=frames,
                        mass=self._mass(frames, 0, theta) if self.keep_mass else None,
                        unfiltered_model=unfiltered_model,
-                       unfiltered_regressor=unfiltered_regressor)
+                       unfiltered_regressor=unfiltered_regressor, shapes=shapes)
 
     def _mass(self, frames: tuple, start: int, theta: np.ndarray) -> np.ndarray:
         """Return the residual's inertia matrices from sample `start` on, for theta."""
@@ -208,10 +244,11 @@ class ResidualPipeline:
         jac = model.jacobian(q, frames)
         qd_prev = qd[0] if fresh else st['qd']
         qdd_raw = (qd - np.concatenate([qd_prev[None], qd[:-1]])) / dt[:, None]
-        ly = None
+        ly = shapes = None
         new_state: dict[str, np.ndarray] = {}
         if use_regressor:
             if keep_regressor:   # a fit collects samples: the whole regressor is needed
+                shapes = self._shapes(qd, alpha, fresh, st, new_state)
                 y = self.regressor(q, qd, qdd_raw)
                 ly_prev = st['ly'] if not fresh and 'ly' in st else y[0]
                 ly = lowpass(y, alpha, ly_prev)
@@ -251,5 +288,5 @@ class ResidualPipeline:
                 ly = stage('ly2', ly)
         self.state = new_state
         return Signals(jacobian=jac, residual=residual, correction=correction, regressor=ly,
-                       qdd=qdd_raw, tau=tau, dt=dt)
+                       qdd=qdd_raw, tau=tau, dt=dt, shapes=shapes)
 

@@ -53,6 +53,9 @@ class EstimatorConfig:
     calibration_ridge: float = 1e-4
     coulomb_velocity: float = 0.01
     stribeck_velocity: float = 0.05
+    # Candidate friction shape velocities (rad/s) a free-motion calibration chooses
+    # coulomb_velocity / stribeck_velocity from (held-out residual); empty: keep the configured.
+    calibration_friction_velocities: tuple[float, ...] = (0.0025, 0.005, 0.01, 0.02, 0.05)
     calibrating: bool = False
     max_gap: float = 0.1
     # Contact detection (estimation/contact.py, docs/ros.md): hysteresis on |F| and on each
@@ -97,6 +100,10 @@ class EstimatorConfig:
             raise ValueError(f'stiction_torque must be non-negative finite numbers (N m per '
                              f'joint; empty: from the calibration), got '
                              f'{list(self.stiction_torque)}')
+        if not all(math.isfinite(v) and v > 0.0 for v in self.calibration_friction_velocities):
+            raise ValueError(f'calibration_friction_velocities must be positive finite numbers '
+                             f'(rad/s; empty: keep coulomb_velocity / stribeck_velocity), got '
+                             f'{list(self.calibration_friction_velocities)}')
         _one_of('frame', self.frame, FRAMES)
         for name in ('m_bar', 'r_w', 'r_v', 'disturbance_variance', 'velocity_variance'):
             values = getattr(self, name)

@@ -67,7 +67,8 @@ class Estimator:
                        or bool(config.calibration_theta))
         dynamics = dynamics_model(model)   # inertia floors where the URDF has none
         self.regressor = (Regressor(dynamics, config.calibration_terms, config.coulomb_velocity,
-                                    config.stribeck_velocity)
+                                    config.stribeck_velocity,
+                                    config.calibration_friction_velocities)
                           if calibrating and config.calibration_terms else None)
         self.p = self.regressor.size if self.regressor is not None else 0
         self.pipeline = ResidualPipeline(dynamics, self.form, config.compensation, self.m_bar,
@@ -314,11 +315,15 @@ class Estimator:
     def _stats_clear(self) -> None:
         self._sum_r = np.zeros(self.n)
         self._sum_y = np.zeros((self.n, self.p))
+        self._sum_s = np.zeros((self.n, self.fit.extra))   # the candidate friction shapes
         self._count = 0
 
     def _finish(self, fit: bool) -> None:
         """End a tare/calibration window: fit theta (if asked), then tare on the same samples."""
+        self._reshaped = False
         if fit:
+            before = (self.regressor.coulomb_velocity, self.regressor.stribeck_velocity) \
+                if self.regressor is not None else None
             theta = self.fit.solve()
             report = self.fit.report
             if theta is None:   # refused: keep the last good model (and say why)
@@ -327,6 +332,15 @@ class Estimator:
                 self.theta = theta
                 self.calibrated = True
                 self.calibration_message = ''
+                pairs = self.regressor.friction_pairs if self.regressor is not None else []
+                if pairs and self.fit.selected != before:   # the fit chose another shape
+                    self.regressor.set_friction_velocities(*self.fit.selected)
+                    k = pairs.index(self.fit.selected)
+                    ext = np.concatenate([self._sum_y, self._sum_s], axis=-1)
+                    self._sum_y = self.regressor.select(ext, k)
+                    self._reshaped = True   # L[Y]'s filter states take the chosen shape
+                    self._reshaped_pair = k
+                    self.pipeline.reshape(k)
         if self._count:
             self.r_tare = (self._sum_r + self._sum_y @ self.theta) / self._count
         self._window = None
@@ -390,6 +404,8 @@ class Estimator:
             if window and stop < count:
                 fit = self._window_fit
                 self._finish(fit=fit)
+                if self._reshaped:   # another friction shape: L[Y] of the rest follows it
+                    self.pipeline.reshape(self._reshaped_pair, sig, stop, qd)
                 if fit and sig.regressor is not None:
                     raw[stop:] = sig.residual[stop:] + sig.regressor[stop:] @ self.theta
                     self.pipeline.refit(sig, stop, self.theta)
@@ -425,7 +441,10 @@ class Estimator:
         y = sig.regressor[start:stop]
         self._sum_r += r.sum(axis=0)
         self._sum_y += y.sum(axis=0)
-        self.fit.add(y, -r)
+        shapes = sig.shapes[start:stop] if sig.shapes is not None else None
+        if shapes is not None:
+            self._sum_s += shapes.sum(axis=0)
+        self.fit.add(y, -r, shapes)
 
     def _first_estimate(self, g0: np.ndarray, rho0: np.ndarray
                         ) -> tuple[np.ndarray, np.ndarray]:

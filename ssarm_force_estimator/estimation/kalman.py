@@ -80,6 +80,12 @@ class KalmanEstimator(Estimator):
         if fit:
             self.stiction_variance = self._stiction(self.theta)
 
+    def _stribeck_velocity(self) -> float:
+        """The Stribeck velocity of the band's shape: the calibration's (it may choose one)."""
+        if self.regressor is not None:
+            return float(self.regressor.stribeck_velocity)
+        return float(self.config.stribeck_velocity)
+
     def _stiction(self, theta: np.ndarray | None) -> np.ndarray:
         """Variance of a stuck joint's friction torque (n,): uniform within +- its band.
 
@@ -137,7 +143,7 @@ class KalmanEstimator(Estimator):
             raise RuntimeError('kalman: _forces needs the velocities of its run (_run)')
         variance = joint_torque_variance(
             np.ascontiguousarray(qd, dtype=float),
-            self.torque_variance, self.stiction_variance, self.config.stribeck_velocity,
+            self.torque_variance, self.stiction_variance, self._stribeck_velocity(),
             float(self.config.stiction_memory), self._stuck)
         forces, self._delta, self._force, self._p = dynamics_kalman(
             np.ascontiguousarray(sig.mass[start + k0:stop]), np.ascontiguousarray(g_all[k0:]),
@@ -167,7 +173,7 @@ class KalmanEstimator(Estimator):
                 np.ascontiguousarray(tau, dtype=float), dt, *arguments, self.r_tare,
                 self._indices_array, self.torque_variance, self.velocity_variance, self._q_f,
                 self._delta, self._force, self._p, self.config.singular_threshold,
-                self.stiction_variance, self.config.stribeck_velocity,
+                self.stiction_variance, self._stribeck_velocity(),
                 float(self.config.stiction_memory), self._stuck)
         self._last_cov = self._p[self.n:, self.n:]
         return wrench, singular, last_raw

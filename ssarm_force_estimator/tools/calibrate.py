@@ -177,6 +177,9 @@ def build_report(estimator: Any, bags: list[Path], ranges: np.ndarray, speed: np
         'condition_number': fit.condition,
         'prior_weight': fit.prior_weight,
         'min_mass_matrix_eigenvalue': fit.min_mass_eigenvalue,
+        'coulomb_velocity': fit.coulomb_velocity,
+        'stribeck_velocity': fit.stribeck_velocity,
+        'friction_candidates': len(fit.friction_errors),
         'velocity_variance': None if velocity is None else [float(v) for v in velocity],
         'disturbance_variance': (None if disturbance is None
                                  else [float(v) for v in np.atleast_1d(disturbance)]),
@@ -217,6 +220,10 @@ def format_report(report: dict[str, Any]) -> str:
               f'at a physical bound: {", ".join(report["at_bound"]) or "none"}; smallest '
               f'eigenvalue of the calibrated M(q) within the limits '
               f'{report["min_mass_matrix_eigenvalue"]:.4g}']
+    if report['friction_candidates']:
+        lines.append(f'friction shape: coulomb_velocity {report["coulomb_velocity"]:g}, '
+                     f'stribeck_velocity {report["stribeck_velocity"]:g} rad/s (least held-out '
+                     f'residual of {report["friction_candidates"]} candidate pairs)')
     if report['velocity_variance'] is not None:
         lines.append('velocity noise std [rad/s]: ' + ' '.join(
             f'{math.sqrt(v):.2g}' for v in report['velocity_variance']))

@@ -203,3 +203,42 @@ def test_an_inertia_less_link_gets_a_floor_and_no_estimate_is_non_finite(synth):
             assert est.calibrated and not est.calibration_message
         estimate = est.update_batch(loaded.t + 100.0, loaded.q, loaded.qd, loaded.effort)
         assert np.all(np.isfinite(estimate)), config.calibration
+
+
+def test_the_fit_chooses_the_friction_shape_the_data_has(nominal, synth):
+    # Coulomb tanh(qd / 0.005) and Stribeck exp(-(qd / 0.02)^2) in the data: of the candidate
+    # pairs, the held-out residual picks that one and recovers the coefficients.
+    reg = Regressor(nominal, ('offset', 'viscous', 'coulomb', 'stribeck'), 0.01, 0.05,
+                    friction_velocities=(0.0025, 0.005, 0.01, 0.02, 0.05))
+    rng = np.random.default_rng(3)
+    qd = np.concatenate([rng.uniform(-0.5, 0.5, (2000, 4)), rng.uniform(-0.05, 0.05, (2000, 4))])
+    q = np.zeros_like(qd)
+    sign = np.tanh(qd / 0.005)
+    residual = 0.3 * qd + 0.5 * sign + 0.4 * sign * np.exp(-(qd / 0.02) ** 2) + 0.05
+    residual = residual + rng.normal(0.0, 0.02, residual.shape)
+    fit = CalibrationFit(reg, 4, 1e-8)
+    fit.add(reg(q, qd), residual, reg.shapes(qd))
+    theta = fit.solve()
+    assert fit.selected == (0.005, 0.02)
+    assert fit.report.friction_errors[(0.005, 0.02)] < fit.report.friction_errors[(0.01, 0.05)]
+    where = reg.slices()
+    assert np.allclose(theta[where['coulomb']], 0.5, atol=0.02)
+    assert np.allclose(theta[where['stribeck']], 0.4, atol=0.03)
+    # The regressor's columns for the chosen pair are the shapes of that pair.
+    reg.set_friction_velocities(*fit.selected)
+    ext = np.concatenate([Regressor(nominal, reg.terms, 0.01, 0.05)(q, qd), reg.shapes(qd)], -1)
+    assert np.allclose(reg.select(ext, reg.friction_pairs.index(fit.selected)), reg(q, qd))
+
+
+def test_a_chosen_friction_shape_keeps_update_equal_to_update_batch(nominal, synth):
+    true = synth.perturbed(nominal, 1.1, com_shift=0.01)
+    free, _ = _free_and_loaded(synth, nominal, true, duration=3.0)
+    config = EstimatorConfig(calibration='startup', calibration_duration=1.5)
+    batch = make_estimator(nominal, config)
+    expected = batch.update_batch(free.t, free.q, free.qd, free.effort)
+    assert (batch.regressor.coulomb_velocity, batch.regressor.stribeck_velocity) != (0.01, 0.05)
+    loop = make_estimator(nominal, config)
+    got = np.array([loop.update(free.t[k], free.q[k], free.qd[k], free.effort[k]).wrench
+                    for k in range(len(free.t))])
+    assert np.allclose(got, expected, atol=1e-9)
+    assert np.all(np.isfinite(expected))

@@ -12,7 +12,10 @@ sensor noise plus the unexplained torque, r_v + disturbance_variance, through th
 low-pass. On top of that, two model uncertainties that vary with the motion:
 - Stiction: a joint slower than the Stribeck velocity may stick: its friction is then anything
   within +- its stiction band (the kalman's stiction model, `stiction_torque` or the calibrated
-  Coulomb + Stribeck terms), added as band x exp(-(qd / stribeck_velocity)^2).
+  Coulomb + Stribeck terms), added as band x L[exp(-(qd / stribeck_velocity)^2)]: the weight
+  the kalman gives it, with the Stribeck velocity of the estimator's friction model (the one its
+  calibration chose), through the residual's own low-pass L (the residual sees the friction
+  error through L, so the bound must be delayed alike).
 - Inertia: the residual subtracts the model's inertial torque M(q) qdd, right only as far as M
   is. With a relative inertia error `inertia_error` (-e M <= dM <= e M), joint i's error
   |dM_i. a| is at most e sqrt(M_ii) sqrt(a^T M a) (Cauchy-Schwarz in the M metric); M is
@@ -106,6 +109,9 @@ class ContactDetector:
         self.release = float(release)
         self.min_duration = float(min_duration)
         self.stiction = tuple(band)
+        if not (math.isfinite(stribeck_velocity) and stribeck_velocity > 0.0):
+            raise ValueError(f'stribeck_velocity must be a positive number, got '
+                             f'{stribeck_velocity}')
         self.stribeck_velocity = float(stribeck_velocity)
         self.inertia = tuple(mass)
         self.inertia_error = float(inertia_error)
@@ -121,19 +127,27 @@ class ContactDetector:
     @classmethod
     def from_config(cls, config: EstimatorConfig, n: int,
                     stiction: Sequence[float] | None = None,
-                    inertia: Sequence[float] | None = None) -> ContactDetector:
+                    inertia: Sequence[float] | None = None,
+                    stribeck_velocity: float | None = None) -> ContactDetector:
         """Build the detector of an estimator config (ValueError with the reason if bad)."""
         return cls(config.contact_force_threshold, torque_thresholds(config, n),
                    config.contact_release, config.contact_min_duration, stiction,
-                   config.stribeck_velocity, inertia, config.contact_inertia_error,
-                   config.cutoff, config.filter_order, config.max_gap)
+                   stribeck_velocity or config.stribeck_velocity, inertia,
+                   config.contact_inertia_error, config.cutoff, config.filter_order,
+                   config.max_gap)
 
     @classmethod
     def for_estimator(cls, config: EstimatorConfig, estimator: object) -> ContactDetector:
-        """The detector of `config` for an estimator: its stiction band and inertia bound."""
+        """The detector of `config` for an estimator: its stiction band and inertia bound.
+
+        The Stribeck velocity is the one of the estimator's friction model (its calibration's
+        regressor, which may have chosen it), else the config's.
+        """
         inertia = inertia_bound(estimator) if config.contact_inertia_error > 0.0 else None
+        regressor = getattr(estimator, 'regressor', None)
         return cls.from_config(config, estimator.n,  # type: ignore[attr-defined]
-                               stiction_band(estimator), inertia)
+                               stiction_band(estimator), inertia,
+                               getattr(regressor, 'stribeck_velocity', None))
 
     def reset(self) -> None:
         """Forget the state: no contact, the acceleration filter restarts."""
@@ -145,42 +159,62 @@ class ContactDetector:
         self._acc1 = [0.0] * n             # the acceleration through the residual's low-pass
         self._acc2 = [0.0] * n
         self._alpha = (math.nan, 0.0)      # (dt, pole) of the last step
+        self._w1 = [1.0] * n               # the stiction weights through the low-pass
+        self._weight = [1.0] * n
 
-    def _acceleration_norm(self, stamp: float, qd: Sequence[float]) -> float:
-        """Advance the acceleration filter; return sqrt(sum_j m_j a_j^2)."""
+    def _motion(self, stamp: float, qd: Sequence[float]) -> float:
+        """Advance the filters on qd; return sqrt(sum_j m_j a_j^2) (0 without the term).
+
+        Also sets `_weight`: each joint's stiction weight exp(-(qd / stribeck_velocity)^2)
+        through the residual's low-pass. The residual sees a friction error through that
+        low-pass (non-negative impulse response), so band x L[w] bounds it where band x w,
+        taken at the current velocity, would be ahead of the residual by the filter's delay.
+        """
         last, prev = self._last_stamp, self._last_qd
         self._last_stamp, self._last_qd = stamp, list(qd)
         step = 0.0 if last is None else stamp - last
+        v = self.stribeck_velocity
+        exp = math.exp
+        weight = [exp(-(rate / v) * (rate / v)) for rate in qd] if self._sticky else None
         if prev is None or not 0.0 < step <= self.max_gap:   # start or gap: at rest, qdd = 0
             self._acc1 = [0.0] * len(self._acc1)
             self._acc2 = [0.0] * len(self._acc2)
+            if weight is not None:
+                self._w1 = list(weight)
+                self._weight = list(weight)
             return 0.0
         if self._alpha[0] != step:
             self._alpha = (step, math.exp(-2.0 * math.pi * self.cutoff * step))
         a = self._alpha[1]
         b = 1.0 - a
+        second = self.filter_order == 2
+        if weight is not None:
+            w1, w2 = self._w1, self._weight
+            for j, x in enumerate(weight):
+                x = w1[j] = a * w1[j] + b * x
+                w2[j] = a * w2[j] + b * x if second else x
+        if not self._inertial:
+            return 0.0
         acc1, acc2 = self._acc1, self._acc2
         total = 0.0
-        second = self.filter_order == 2
-        for j, (rate, before, m) in enumerate(zip(qd, prev, self.inertia, strict=True)):
-            x = acc1[j] = a * acc1[j] + b * (rate - before) / step
+        c = b / step
+        for j, m in enumerate(self.inertia):
+            x = acc1[j] = a * acc1[j] + c * (qd[j] - prev[j])
             if second:
                 x = acc2[j] = a * acc2[j] + b * x
             total += m * x * x
         return math.sqrt(total)
 
-    def _level(self, force_norm: float, torque: Sequence[float], qd: Sequence[float] | None,
+    def _level(self, force_norm: float, torque: Sequence[float], sticky: bool,
                scale: float, inertial: float) -> bool:
         """True if any signal is above scale x its threshold."""
-        sticky = self._sticky and qd is not None
-        v = self.stribeck_velocity
+        weight = self._weight
         ratio = 1.0   # the largest joint threshold with / without the inertial term
         above = False
         for j, (tau, threshold) in enumerate(zip(torque, self.torque_thresholds, strict=True)):
             level = threshold
             if sticky:
-                x = qd[j] / v  # type: ignore[index]
-                level += self.stiction[j] * math.exp(-x * x)
+                level += self.stiction[j] * weight[j]
             if inertial:
                 extra = self._gain[j] * inertial
                 level += extra
@@ -197,12 +231,13 @@ class ContactDetector:
         torque: the external joint torques (n,), N m; qd: the joint velocities (for the
         stiction band and the inertial term; None: neither).
         """
-        inertial = (self._acceleration_norm(stamp, qd) if self._inertial and qd is not None
-                    else 0.0)
+        moving = qd is not None and (self._sticky or self._inertial)
+        inertial = self._motion(stamp, qd) if moving else 0.0
+        sticky = self._sticky and qd is not None
         if self.in_contact:   # all below release
-            wants = not self._level(force_norm, torque, qd, self.release, inertial)
+            wants = not self._level(force_norm, torque, sticky, self.release, inertial)
         else:
-            wants = self._level(force_norm, torque, qd, 1.0, inertial)
+            wants = self._level(force_norm, torque, sticky, 1.0, inertial)
         if not wants:
             self._since = None
             return self.in_contact

@@ -55,8 +55,15 @@ def test_batch_equals_one_sample_at_a_time() -> None:
 
 def test_a_slow_joint_gets_its_stiction_band_on_top() -> None:
     detector = ContactDetector(5.0, [0.5], release=0.5, stiction=[1.0], stribeck_velocity=0.05)
-    assert not detector.update(0.0, 0.0, [1.2], [0.0])     # stuck: 0.5 + 1.0 = 1.5 N m
-    assert detector.update(0.001, 0.0, [1.2], [0.5])       # sliding: the band has faded
+    stamps = np.arange(100) * 1e-3
+    torque = np.full((100, 1), 1.2)
+    at_rest = detector.update_batch(stamps, np.zeros(100), torque, np.zeros((100, 1)))
+    assert not at_rest.any()                               # stuck: 0.5 + 1.0 = 1.5 N m
+    # Sliding: the band fades as the residual sees it, through the residual's low-pass (40 Hz,
+    # 2 sections at 1 kHz: the weight falls below 0.7 after 4 samples), not at once.
+    sliding = detector.update_batch(0.1 + stamps, np.zeros(100), torque, np.full((100, 1), 0.5))
+    assert not sliding[0] and sliding[-1]
+    assert stamps[sliding.argmax()] == pytest.approx(0.003)
 
 
 @pytest.mark.parametrize(('kwargs', 'reason'), [
@@ -204,3 +211,11 @@ def test_inertia_bound_is_the_largest_diagonal_over_the_joint_range(nominal) -> 
     assert np.allclose(detector.inertia, bound)
     off = ContactDetector.for_estimator(EstimatorConfig(contact_inertia_error=0.0), estimator)
     assert not any(off.inertia)
+
+
+def test_the_stiction_weight_uses_the_estimators_stribeck_velocity(nominal) -> None:
+    estimator = make_estimator(nominal, EstimatorConfig(stiction_torque=(0.4,)))
+    assert ContactDetector.for_estimator(estimator.config, estimator).stribeck_velocity == (
+        estimator.config.stribeck_velocity)
+    estimator.regressor.stribeck_velocity = 0.01    # as a calibration that chose it
+    assert ContactDetector.for_estimator(estimator.config, estimator).stribeck_velocity == 0.01

@@ -19,9 +19,10 @@ demo: setup
 	$(PY) -m ssarm_graph.wiping_demo
 
 # The paper's disturbance cases A-D (config/case_*.yaml), F/T sensor and estimated force in the
-# loop: a table and one PNG per run in results/wiping_demo/ (a few minutes).
+# loop: a table and one PNG per run in results/wiping_demo/ (a few minutes). --calibrate: the
+# estimator is first calibrated on a free-motion run of each case's arm (as ssarm_calibrate does).
 demo-cases: setup
-	$(PY) -m ssarm_graph.wiping_demo --cases
+	$(PY) -m ssarm_graph.wiping_demo --cases --calibrate
 
 test: setup lint
 	$(PY) -m pytest -q

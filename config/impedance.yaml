@@ -19,6 +19,9 @@ ssarm_impedance:
     desired_force_rate: 20.0     # N/s, ramp of the force reference (bumpless F_d changes)
     contact_threshold: 0.8       # N, contact is declared above this while approaching
     contact_debounce: 3          # samples above the threshold in a row
+    estimated_contact_debounce: 10  # the same with feedback estimated (0: contact_debounce):
+    #                                 the estimate's noise crosses 0.8 N for a few samples in
+    #                                 free space under joint disturbances (docs/impedance.md)
     max_force: 15.0              # N, beyond it: retract along the normal and stop with an error
     watchdog_timeout: 0.02       # s of sim time without a fresh wrench before holding position
     wrench_wait_timeout: 0.05    # s of wall time a JointState waits for its wrench
@@ -34,6 +37,9 @@ ssarm_impedance:
       settle_time: 0.0         # s still at the pause before the re-zeroing is requested
       duration: 0.2            # s of pause after the request (the estimator tares over its
       #                          tare_duration); the pause height is for the tool by the encoders
+      moving: false            # true: tare while descending at approach.search_speed (no stop;
+      #                          joints with friction, docs/impedance.md); no contact is taken
+      #                          for tare.duration after the request
       service: /ssarm_estimator/tare  # std_srvs/Trigger; empty: no call
     move:
       velocity_scale: 0.25    # joint move to the start: fraction of the URDF velocity limits
@@ -43,6 +49,8 @@ ssarm_impedance:
       search_speed: 0.01  # m/s descent after the tare pause, until contact
       max_depth: 0.02     # m below table.height: give up (error) without contact
       contact_margin: 0.01  # m above table.height: a force higher up is not a contact
+      contact_after_tare: true  # feedback estimated: no contact before the tare is over (a
+      #                           table above the tare height then trips max_force instead)
     wipe:
       start: [0.45, -0.1]     # m (x, y) in base_link
       end: [0.45, 0.1]        # m
@@ -64,6 +72,8 @@ ssarm_impedance:
     admittance:
       mass: 1.0         # kg
       damping: 300.0    # N s/m
+      estimated_damping: 1200.0  # N s/m with feedback estimated (0: damping): a slower force
+      #                            loop passes less of the estimate's noise (docs/impedance.md)
       stiffness: 0.0    # N/m
       integral_gain: 0.0  # 1/s
       max_offset: 0.03  # m

@@ -36,6 +36,8 @@ PAPER_ERROR_PERCENT = 4.15
 STRETCH_ERROR_PERCENT = 2.0
 CASES = ('a', 'b', 'c', 'd')  # config/case_<x>.yaml: the paper's disturbance cases (Table 2)
 MARGIN = 1.0  # s cut after the first contact and before lift-off
+CALIBRATION_DURATION = 20.0  # s of free motion the estimator is calibrated on (--calibrate)
+CALIBRATION_SEED_OFFSET = 100  # the free run's seed: the task's plus this (another noise draw)
 
 
 @dataclass
@@ -164,6 +166,57 @@ def run_case(feedback: str, mode: str = 'admittance', max_sim_time: float = 40.0
     return trace, time.perf_counter() - start
 
 
+def calibrate_estimator(sim_files: list[Path], estimator_files: list[Path], path: Path,
+                        duration: float = CALIBRATION_DURATION,
+                        seed_offset: int = CALIBRATION_SEED_OFFSET) -> Path:
+    """Fit the estimator on a free-motion run of the simulated arm; write its calibration file.
+
+    What a user does once per arm with `ssarm_calibrate` (docs/calibration.md): the simulator
+    core runs the `free` scenario (the paper trajectory, nothing touched) with the same params
+    files as the task (so the same arm, friction and backlash) and another seed; the estimator,
+    configured as the task's, learns with `calibrating` on over those samples; what it learned
+    goes to `path`, a params file to load after the estimator's others.
+    """
+    from ssarm_force_estimator.estimation import EstimatorConfig, make_estimator
+    from ssarm_force_estimator.estimation.calibration_file import (
+        calibration_parameters,
+        write_calibration_file,
+    )
+    from ssarm_force_estimator.model import RobotModel
+    from ssarm_force_estimator.params_file import read_node_params
+    from ssarm_sim.simulator import SimConfig, Simulator
+
+    root = config_dir()
+    base = SimConfig.from_yaml(root / 'sim.yaml', *sim_files)
+    sim_config = SimConfig.from_yaml(root / 'sim.yaml', *sim_files,
+                                     overrides={'scenario': 'free',
+                                                'seed': base.seed + seed_offset})
+    sim = Simulator(sim_config)
+    try:
+        steps = [sim.step() for _ in range(round(duration / sim_config.dt))]
+    finally:
+        sim.close()
+    params: dict[str, Any] = {}
+    for file in (root / 'estimator.yaml', *estimator_files):
+        params.update(read_node_params(file, 'ssarm_estimator'))
+    config = EstimatorConfig.from_dict(params)
+    model = RobotModel.from_urdf(config.urdf or str(root / 'ssarm3.urdf'), config.base_link,
+                                 config.tip_link)
+    estimator = make_estimator(model, config.replace(calibration='manual', calibrating=False,
+                                                     calibration_file=''))
+    estimator.set_calibrating(True)
+    estimator.update_batch(np.array([s.t for s in steps]), np.array([s.q for s in steps]),
+                           np.array([s.qd for s in steps]), np.array([s.effort for s in steps]))
+    estimator.set_calibrating(False)
+    if estimator.calibration_message or not estimator.calibrated:
+        raise RuntimeError(f'free-motion calibration failed: '
+                           f'{estimator.calibration_message or "nothing calibrated"}')
+    comment = (f'Fitted by ssarm_graph.wiping_demo on {duration:g} s of the simulator\'s free '
+               f'scenario (seed {sim_config.seed}; sim params: '
+               f'{", ".join(str(f) for f in sim_files) or "config/sim.yaml"})')
+    return write_calibration_file(path, calibration_parameters(estimator), comment)
+
+
 def evaluate(trace: Trace, feedback: str, mode: str, desired_force: float = 2.0) -> Result:
     """Judge a run by the ground truth inside the wiping window."""
     final = trace.phase
@@ -281,6 +334,10 @@ def build_parser() -> argparse.ArgumentParser:
                             metavar='FILE',
                             help=f'params file for ssarm_{node} read after '
                                  f'config/{node}.yaml (repeatable)')
+    parser.add_argument('--calibrate', action='store_true',
+                        help='calibrate the estimator first on a free-motion run of the same '
+                             f'simulated arm ({CALIBRATION_DURATION:g} s of the free scenario, '
+                             'as ssarm_calibrate would; one per case) and load that file')
     parser.add_argument('--paper', action='store_true',
                         help='also run eq. 41 as printed (mode paper) with estimated feedback')
     parser.add_argument('--strokes', type=int, default=None,
@@ -316,6 +373,7 @@ def main(args: list[str] | None = None) -> int:
     if ns.paper:
         runs += [(case, 'estimated', 'paper') for case in cases]
     results = []
+    calibrated: set[str] = set()
     started = time.perf_counter()
     for case, feedback, mode in runs:
         label = f'case {case.upper()} ' if case else ''
@@ -323,6 +381,14 @@ def main(args: list[str] | None = None) -> int:
         files = {'ssarm_sim': [*([case_file(case)] if case else []), *ns.sim_params_file],
                  'ssarm_estimator': list(ns.estimator_params_file),
                  'ssarm_impedance': list(ns.impedance_params_file)}
+        if ns.calibrate and feedback == 'estimated':
+            calibration = ns.output / f'calibration_{case or "default"}.yaml'
+            if case not in calibrated:
+                print(f'wiping_demo: calibrating the estimator on a free-motion run '
+                      f'({label.strip() or "default arm"}) ...', flush=True)
+                calibrate_estimator(files['ssarm_sim'], files['ssarm_estimator'], calibration)
+                calibrated.add(case)
+            files['ssarm_estimator'].append(calibration)
         trace, wall = run_case(feedback, mode, impedance_overrides=overrides,
                                sim_overrides=sim_overrides, params_files=files)
         result = evaluate(trace, feedback, mode)

@@ -53,6 +53,9 @@ PARAMS: dict[str, Param] = {
                                 bounds=(0.01, 10000.0)),
     'contact_threshold': Param(0.8, 'normal force that signals contact while approaching [N]',
                                bounds=(0.01, 200.0)),
+    'estimated_contact_debounce': Param(10, 'contact_debounce with feedback estimated (a '
+                                        'force estimate is noisier than a sensor; 0: '
+                                        'contact_debounce)', bounds=(0, 1000)),
     'contact_debounce': Param(3, 'consecutive samples above the threshold to declare contact',
                               bounds=(1, 1000)),
     'max_force': Param(15.0, 'normal force beyond which the arm retracts and stops [N]',
@@ -72,11 +75,21 @@ PARAMS: dict[str, Param] = {
                                 '[m]'),
     'approach.contact_margin': Param(0.01, 'height above table.height above which a force is '
                                      'not taken for contact (max_force still applies) [m]'),
+    'approach.contact_after_tare': Param(True, 'with feedback estimated, take no force for '
+                                         'contact before the tare (the estimate is re-zeroed '
+                                         'near the surface first; a table higher than '
+                                         'tare.height above its nominal height then trips '
+                                         'max_force instead)'),
     'tare.height': Param(0.005, 'height above table.height where the approach pauses to '
                          're-zero the force estimate (0: no pause) [m]'),
     'tare.settle_time': Param(0.0, 'time still at the pause before the re-zeroing is '
                               'requested (the arm settles) [s]'),
     'tare.duration': Param(0.2, 'length of the pause after the request [s]'),
+    'tare.moving': Param(False, 'take the tare while descending at approach.search_speed '
+                         'instead of in a still pause (joints with friction: a stopped joint '
+                         'holds any friction torque, which a tare would keep as an offset once '
+                         'it moves again); no contact is taken for tare.duration after the '
+                         'request'),
     'tare.service': Param('/ssarm_estimator/tare', 'std_srvs/Trigger called at the pause '
                           '(the estimator\'s tare; empty: none)', True),
     'move.velocity_scale': Param(0.25, 'joint-space move to the start: fraction of the joint '
@@ -94,6 +107,10 @@ PARAMS: dict[str, Param] = {
     'retract.speed': Param(0.05, 'retreat speed after an over-force [m/s]'),
     'admittance.mass': Param(AdmittanceGains.mass, 'admittance mass M_d [kg]'),
     'admittance.damping': Param(AdmittanceGains.damping, 'admittance damping B_d [N s/m]'),
+    'admittance.estimated_damping': Param(1200.0, 'admittance damping with feedback estimated '
+                                          '[N s/m]: a slower force loop passes less of the '
+                                          'estimate\'s noise (0: admittance.damping)',
+                                          bounds=(0.0, 1000000.0)),
     'admittance.stiffness': Param(AdmittanceGains.stiffness, 'admittance stiffness K_d [N/m]'),
     'admittance.integral_gain': Param(AdmittanceGains.integral_gain,
                                       'integral gain K_i [1/s] of the force error'),
@@ -152,6 +169,7 @@ class ImpedanceConfig:
     desired_force_rate: float = PARAMS['desired_force_rate'].default
     contact_threshold: float = PARAMS['contact_threshold'].default
     contact_debounce: int = PARAMS['contact_debounce'].default
+    estimated_contact_debounce: int = PARAMS['estimated_contact_debounce'].default
     max_force: float = PARAMS['max_force'].default
     watchdog_timeout: float = PARAMS['watchdog_timeout'].default
     wrench_wait_timeout: float = PARAMS['wrench_wait_timeout'].default
@@ -162,9 +180,11 @@ class ImpedanceConfig:
     approach_search_speed: float = PARAMS['approach.search_speed'].default
     approach_max_depth: float = PARAMS['approach.max_depth'].default
     approach_contact_margin: float = PARAMS['approach.contact_margin'].default
+    approach_contact_after_tare: bool = PARAMS['approach.contact_after_tare'].default
     tare_height: float = PARAMS['tare.height'].default
     tare_settle_time: float = PARAMS['tare.settle_time'].default
     tare_duration: float = PARAMS['tare.duration'].default
+    tare_moving: bool = PARAMS['tare.moving'].default
     tare_service: str = PARAMS['tare.service'].default
     move_velocity_scale: float = PARAMS['move.velocity_scale'].default
     wipe_start: tuple[float, ...] = tuple(PARAMS['wipe.start'].default)
@@ -179,6 +199,7 @@ class ImpedanceConfig:
     retract_speed: float = PARAMS['retract.speed'].default
     admittance_mass: float = PARAMS['admittance.mass'].default
     admittance_damping: float = PARAMS['admittance.damping'].default
+    admittance_estimated_damping: float = PARAMS['admittance.estimated_damping'].default
     admittance_stiffness: float = PARAMS['admittance.stiffness'].default
     admittance_integral_gain: float = PARAMS['admittance.integral_gain'].default
     admittance_max_offset: float = PARAMS['admittance.max_offset'].default
@@ -221,9 +242,23 @@ class ImpedanceConfig:
         merged.update(overrides or {})
         return cls.from_params(merged)
 
+    @property
+    def damping(self) -> float:
+        """The admittance damping for this feedback source [N s/m]."""
+        if self.feedback == 'estimated' and self.admittance_estimated_damping > 0.0:
+            return self.admittance_estimated_damping
+        return self.admittance_damping
+
+    @property
+    def debounce(self) -> int:
+        """The contact debounce for this feedback source [samples]."""
+        if self.feedback == 'estimated' and self.estimated_contact_debounce > 0:
+            return self.estimated_contact_debounce
+        return self.contact_debounce
+
     def gains(self) -> AdmittanceGains:
-        """Return the admittance gains."""
-        return AdmittanceGains(mass=self.admittance_mass, damping=self.admittance_damping,
+        """Return the admittance gains (the damping of this feedback source)."""
+        return AdmittanceGains(mass=self.admittance_mass, damping=self.damping,
                                stiffness=self.admittance_stiffness,
                                integral_gain=self.admittance_integral_gain,
                                max_offset=self.admittance_max_offset)

@@ -148,8 +148,10 @@ class ImpedanceController:
         self._z_contact = 0.0
         self._approach_from = np.zeros(3)
         self._sag = 0.0   # tool below its command at the start of the approach [m]
+        self._descent_start = 0.0  # task clock at the start of the approach (moving tare)
         self._debounce = 0
         self._tared = False
+        self._warned_early = False
         self._tare_request = False
         self._tare_pending = False   # in the tare pause, the re-zeroing not yet requested
         self._joint_move: tuple[np.ndarray, np.ndarray, float] | None = None
@@ -357,9 +359,16 @@ class ImpedanceController:
                 self._sag = self._measured_sag()
                 self._debounce = 0
                 self._tared = False
+                self._descent_start = self._clock
                 self._set_phase(Phase.APPROACH)
         elif self.phase == Phase.APPROACH:
             self._approach(force if fresh else None, elapsed)
+        elif self.phase == Phase.TARE and c.tare_moving and self.uses_force:
+            # The tare taken on the way down: keep descending, and take no force for contact
+            # while the estimator re-zeroes (its output jumps when the tare completes).
+            self._descend()
+            if elapsed >= c.tare_duration:
+                self._set_phase(Phase.APPROACH, 'force estimate re-zeroed on the way down')
         elif self.phase == Phase.TARE:
             if self.uses_force and self._contact_detected(force if fresh else None):
                 self._enter_contact(force, 0.0)
@@ -398,8 +407,43 @@ class ImpedanceController:
                     self._fail(self.error_message or 'retracted')
         return self._output()
 
+    def _descend(self) -> bool:
+        """Moving tare: descend at approach.search_speed from the approach start, no stop.
+
+        Requests the tare once, when the tool (by the encoders, as for the still pause) passes
+        tare.height above the nominal surface; False if the search went too deep.
+        """
+        c = self.config
+        z = self._approach_from[2] - self._descent_depth(self._clock - self._descent_start)
+        if z < c.table_height - c.approach_max_depth:
+            self._fail(f'no contact found down to {z:.3f} m')
+            return False
+        self._command_position(np.array([*self._approach_from[:2], z]))
+        if not self._tared and z <= c.table_height + c.tare_height + self._sag:
+            self._tared = True
+            self._tare_request = True
+            self._set_phase(Phase.TARE, f'{c.tare_height * 1000:.1f} mm above the table, '
+                            'moving')
+        return True
+
+    def _descent_depth(self, elapsed: float) -> float:
+        """Depth of a descent at the search speed after `elapsed` (ramp at the acceleration)."""
+        c = self.config
+        speed = c.approach_search_speed
+        ramp = speed / c.wipe_acceleration
+        if elapsed < ramp:
+            return 0.5 * c.wipe_acceleration * elapsed * elapsed
+        return 0.5 * speed * ramp + speed * (elapsed - ramp)
+
     def _approach(self, force: float | None, elapsed: float) -> None:
         c = self.config
+        if c.tare_moving and c.tare_height > 0.0 and self.uses_force:
+            if self.uses_force and self._contact_detected(force):
+                self._enter_contact(force, min(c.approach_search_speed, c.wipe_acceleration
+                                               * (self._clock - self._descent_start)))
+            elif self.phase == Phase.APPROACH:
+                self._descend()
+            return
         if self.uses_force and self._contact_detected(force):
             self._enter_contact(force, self._approach_speed(elapsed))
             return
@@ -469,6 +513,16 @@ class ImpedanceController:
 
     def _contact_detected(self, force: float | None) -> bool:
         c = self.config
+        if c.approach_contact_after_tare and c.feedback == 'estimated' and \
+                c.tare_height > 0.0 and (not self._tared or self.phase == Phase.TARE):
+            # The estimate is not re-zeroed near the surface yet: a reading now (the joints'
+            # friction while they move or stop, say) is not taken for contact.
+            if force is not None and force > c.contact_threshold and not self._warned_early:
+                self._warned_early = True
+                self._event('warn', f'not contact: {force:.2f} N read before the tare '
+                            '(approach.contact_after_tare)')
+            self._debounce = 0
+            return False
         if force is not None and force > c.contact_threshold:
             # The tool's height by the encoders (a servo with play or a sagging arm leaves the
             # tool below its command).
@@ -486,7 +540,7 @@ class ImpedanceController:
             self._debounce += 1
         else:
             self._debounce = 0
-        return self._debounce >= c.contact_debounce
+        return self._debounce >= c.debounce
 
     def _enter_contact(self, force: float, speed: float) -> None:
         """Switch to the force law, bumplessly: offset 0 at the current command, its speed."""

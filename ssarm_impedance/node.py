@@ -129,7 +129,7 @@ class ImpedanceNode(Node):
                                               config.tip_link, self._use_model)
         self.get_logger().info(
             f'feedback={config.feedback} mode={config.mode} F_d={config.desired_force} N, '
-            f'admittance M={config.admittance_mass} B={config.admittance_damping} '
+            f'admittance M={config.admittance_mass} B={config.damping} '
             f'K={config.admittance_stiffness} Ki={config.admittance_integral_gain} '
             f'(damping ratio {config.effective_damping_ratio():.2f} against '
             f'{config.table_stiffness:g} N/m)')

@@ -64,3 +64,14 @@ def test_case_b_with_the_ft_sensor_runs_from_the_command_line(tmp_path, capfd) -
     rms_percent, min_force, lost = float(fields[6]), float(fields[7]), int(fields[8])
     assert lost == 0 and min_force > 1.5
     assert rms_percent < 3.0  # 8.96 % with the type-2 gains before 2026-12-15
+
+
+def test_the_free_motion_calibration_writes_a_file_the_estimator_loads(tmp_path) -> None:
+    from ssarm_force_estimator.estimation.calibration_file import read_calibration_file
+
+    path = wiping_demo.calibrate_estimator([wiping_demo.case_file('a')], [],
+                                           tmp_path / 'calibration_a.yaml', duration=4.0)
+    params = read_calibration_file(path)
+    assert len(params['calibration_theta']) > 0
+    assert params['calibration_joints'] == ['joint_1', 'joint_2', 'joint_3', 'joint_4']
+    assert build_parser().parse_args(['--cases', '--calibrate']).calibrate

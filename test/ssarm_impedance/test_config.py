@@ -63,3 +63,16 @@ def test_bad_names_and_types_are_rejected(params, message) -> None:
 def test_unusable_values_are_rejected_with_a_reason(params, message) -> None:
     reasons = validate(ImpedanceConfig.from_params(params))
     assert any(message in r for r in reasons), reasons
+
+
+def test_the_estimated_feedback_has_its_own_damping_and_debounce() -> None:
+    from ssarm_impedance.config import ImpedanceConfig
+    ft = ImpedanceConfig(feedback='ft_sensor', admittance_damping=300.0,
+                         admittance_estimated_damping=1200.0, contact_debounce=3,
+                         estimated_contact_debounce=10)
+    assert ft.gains().damping == 300.0 and ft.debounce == 3
+    est = ImpedanceConfig(**{**ft.__dict__, 'feedback': 'estimated'})
+    assert est.gains().damping == 1200.0 and est.debounce == 10
+    same = ImpedanceConfig(**{**est.__dict__, 'admittance_estimated_damping': 0.0,
+                              'estimated_contact_debounce': 0})
+    assert same.gains().damping == 300.0 and same.debounce == 3

@@ -206,3 +206,41 @@ def test_the_tare_pause_is_tare_height_above_the_table_for_the_tool_itself(model
     assert tool == pytest.approx(config.tare_height, abs=5e-4)  # ...and pauses 5 mm up
     assert force == 0.0
     assert controller.first_contact_time > t  # the tare came first, then the contact
+
+
+def test_the_moving_tare_is_taken_on_the_way_down_without_a_stop(model, arm) -> None:
+    config = replace(SHORT, approach_height=0.03, tare_moving=True)
+    controller, log = run(model, arm, config)
+    assert phases(log) == [Phase.MOVE_TO_START, Phase.APPROACH, Phase.TARE, Phase.APPROACH,
+                           Phase.CONTACT, Phase.WIPE, Phase.LIFT, Phase.DONE]
+    requests = [e for e in log if e[8]]
+    assert len(requests) == 1  # once, in free space, tare.height above the table
+    assert requests[0][2] == 0.0
+    assert requests[0][5] == pytest.approx(config.tare_height, abs=5e-4)
+    # The command never stops between the request and the contact: the joints keep moving.
+    t = np.array([e[0] for e in log])
+    z_cmd = np.array([controller.model.fk(e[6])[2, 3] for e in log])
+    down = (t > requests[0][0]) & (t < controller.first_contact_time)
+    speed = -np.diff(z_cmd[down]) / DT
+    assert speed.min() > 0.9 * config.approach_search_speed
+    force = np.array([e[2] for e in log])
+    window = (t > controller.first_contact_time + 1.0) & (t < controller.lift_time - 0.2)
+    assert np.max(np.abs(force[window] - 2.0)) < 0.1
+
+
+def test_no_contact_is_taken_while_the_moving_tare_re_zeroes(model, arm) -> None:
+    config = replace(SHORT, approach_height=0.03, tare_moving=True, feedback='estimated')
+    controller = ImpedanceController(model, config)
+    tare_at = None
+    for k in range(int(12.0 / DT)):
+        t = k * DT
+        # The estimate jumps by 3 N while the estimator re-zeroes, then reads the truth.
+        glitch = 3.0 if tare_at is not None and t < tare_at + 0.1 else 0.0
+        out = controller.step(t, arm.q, arm.force() + glitch, t)
+        arm.step(out.q, DT)
+        if out.tare_requested:
+            tare_at = t
+        if out.phase == Phase.CONTACT:
+            break
+    assert tare_at is not None and out.phase == Phase.CONTACT
+    assert arm.force() > 0.0  # the contact is the table's, not the glitch

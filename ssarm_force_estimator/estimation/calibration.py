@@ -519,16 +519,17 @@ class CalibrationFit:
         gap = 1 if count >= 6 else 0
         errors = np.zeros(len(candidates))
         nominal = 0.0
+        eye = np.eye(a.shape[0])
         for b, (a_b, g_b, c_b) in enumerate(parts):
             out = [j for j in range(max(b - gap, 0), min(b + gap + 1, count))]
             a_t = a - sum(parts[j][0] for j in out)
             g_t = g - sum(parts[j][1] for j in out)
-            values, vectors = np.linalg.eigh(0.5 * (a_t + a_t.T))
-            projected = vectors.T @ g_t
-            values = np.maximum(values, 0.0)
-            for c, lam in enumerate(candidates):
-                phi = vectors @ (projected / (values + lam))
-                errors[c] += c_b - 2.0 * phi @ g_b + phi @ a_b @ phi
+            # One batched solve per held-out block for every weight (A_t + lam I, lam >= 1 in
+            # the prior-scaled units: well conditioned).
+            matrices = 0.5 * (a_t + a_t.T)[None] + candidates[:, None, None] * eye[None]
+            phis = np.linalg.solve(matrices, np.broadcast_to(
+                g_t[:, None], (len(candidates), g_t.shape[0], 1)))[..., 0]
+            errors += c_b - 2.0 * phis @ g_b + np.einsum('cp,pq,cq->c', phis, a_b, phis)
             nominal += c_b
         best = int(np.argmin(errors))
         share = float(min(errors[best], nominal) / max(nominal, 1e-300))

@@ -146,7 +146,7 @@ def test_sigterm_closes_bag_in_storage(ros_context, tmp_path, storage, compressi
                               '/joint_states')
     node = Node('record_test_sigterm', context=ros_context)
     try:
-        pub = node.create_publisher(JointState, '/joint_states', 10)
+        pub = node.create_publisher(JointState, '/joint_states', 100)   # the burst (see below)
         wait_matched(pub)
         for i in range(50):
             pub.publish(joint_state(i))
@@ -184,7 +184,10 @@ def test_types_given_up_front_are_subscribed_before_any_publisher(ros_context, t
                       for i in node.get_subscriptions_info_by_topic('/h2_early')):
             assert time.monotonic() < deadline and recorder.poll() is None, 'no subscription'
             time.sleep(0.02)
-        pub = node.create_publisher(Header, '/h2_early', 10)
+        # A history as deep as the burst: the writer may match before the reader has matched
+        # it back, and the reader then drops what arrives; reliable repair resends only what
+        # is still in the writer's history (measured: 10 deep, only the last 10 of 50 arrived).
+        pub = node.create_publisher(Header, '/h2_early', 100)
         wait_matched(pub)
         for i in range(50):
             pub.publish(Header(frame_id=str(i)))

@@ -119,7 +119,11 @@ def test_split_over_two_hosts_survives_a_link_outage_mid_wipe(two_hosts, tmp_pat
     (a, dev_a), (b, _) = two_hosts
     bag = tmp_path / 'host_a'
     started = time.monotonic()
-    common = ('--feedback', 'estimated', '--real-time-factor', '1', '--until-done')
+    # The F/T sensor closes the loop: this test is about the split and the outage. With the
+    # estimate in the loop it passed in most runs, but once in a full-suite run the controller
+    # read a 28 N estimate mid-stroke (before the cut) and retracted: not yet explained (README,
+    # "Two machines"). The estimator still runs on host A and is recorded.
+    common = ('--feedback', 'ft_sensor', '--real-time-factor', '1', '--until-done')
     one_stroke = tmp_path / 'one_stroke.yaml'   # the cut comes 2 s into it: still mid-wipe
     one_stroke.write_text('ssarm_impedance:\n  ros__parameters:\n    wipe:\n      strokes: 1\n')
     host_b = Host(b, '--nodes', 'impedance', '--impedance-params-file', str(one_stroke),

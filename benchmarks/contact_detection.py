@@ -134,8 +134,8 @@ def main() -> None:
             busy |= (t >= start) & (t < start + PUSH_LENGTH + 0.3)
             hits = np.flatnonzero(inside & flags)
             # A contact reported just before the push began counts from the push's start.
-            if hits.size:
-                latencies.append(max(0.0, t[hits[0]] - start))
+            if hits.size:   # rounded to 1 us: stamps summed from 1 ms steps are 20.000000003 ms
+                latencies.append(max(0.0, round(float(t[hits[0]]) - start, 6)))
             else:
                 missed += 1
             if not hits.size or latencies[-1] > GOAL_LATENCY:

@@ -79,6 +79,12 @@ ssarm_estimator:
     contact_min_duration: 0.0      # s
     contact_inertia_error: 0.02    # relative inertia error: a joint's threshold grows with the
                                    # inertial torque M qdd (backlash impacts); 0: off
+    contact_cusum: true            # also a two-sided CUSUM per joint on the residual with its
+    #                                low-pass undone, whitened by the noise settings (r_v +
+    #                                disturbance_variance, velocity_variance); drift: half the
+    #                                joint threshold
+    contact_false_alarm_period: 3600.0  # s: mean time between false alarms its height is set
+    #                                     for (on the noise model; docs/ros.md)
 
     # --- node -------------------------------------------------------------------------------
     # The arm (docs/ros.md): the urdf file if set, else robot_description (URDF XML), else the

@@ -97,6 +97,9 @@ DESCRIPTIONS = {
     'contact_inertia_error': '~/contact: relative inertia error of the model; a joint\'s '
                              'threshold grows with the inertial torque (0: off)',
     'contact_min_duration': '~/contact: a change only after its condition held this long, s',
+    'contact_cusum': '~/contact: also a CUSUM per joint on the unfiltered, whitened residual',
+    'contact_false_alarm_period': '~/contact: mean s between false alarms the CUSUM height is '
+                                  'set for (from the noise settings)',
     'urdf': 'URDF file of the arm (empty: robot_description, docs/ros.md)',
     **{name: text for name, (_, text) in DESCRIPTION_PARAMETERS.items()},
     'base_link': 'first link of the chain; the base frame',
@@ -193,6 +196,10 @@ class EstimatorNode(Node):
         # recorder on a busy machine): 1 s at 1 kHz.
         self._pub = self.create_publisher(WrenchStamped, self.config.output_topic, QUEUE_DEPTH)
         self._status_pub = self.create_publisher(DiagnosticStatus, '~/status', 10)
+        # The standard deviation of every estimated component (the diagonal of its covariance,
+        # 0 for the others), stamped like the estimate and published just before it: what a
+        # controller needs to tell a well-determined estimate from one friction may hide.
+        self._std_pub = self.create_publisher(WrenchStamped, '~/wrench_std', QUEUE_DEPTH)
         # The external joint torques (effort; position and velocity: the input's) of every
         # sample, and contact on every change and every CONTACT_PERIOD of stamp time.
         self._torque_pub = self.create_publisher(JointState, '~/external_joint_torques',
@@ -368,6 +375,8 @@ class EstimatorNode(Node):
         if not all(map(math.isfinite, wrench)):
             return self._skip('nonfinite', 'non-finite estimate not published (estimator reset)',
                               reset=True)
+        std = np.sqrt(np.maximum(np.diagonal(estimate.covariance), 0.0)).tolist()
+        self._std_pub.publish(self._encoder.encode(sec, nanosec, std))
         self._pub.publish(self._encoder.encode(sec, nanosec, wrench))
         self.published += 1
         self._publish_contact(stamp, sec, nanosec, estimate, wrench, position, velocity)

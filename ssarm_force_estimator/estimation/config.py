@@ -12,7 +12,7 @@ from ssarm_force_estimator.params_file import read_node_params
 
 METHODS = ('sise', 'kalman', 'momentum_observer', 'paper')
 COMPENSATIONS = ('none', 'gravity', 'full')
-CALIBRATIONS = ('off', 'startup', 'manual')
+CALIBRATIONS = ('off', 'startup', 'manual', 'online')
 CALIBRATION_TERMS = ('offset', 'gravity', 'inertia', 'viscous', 'coulomb', 'stribeck')
 COMPONENTS = ('force', 'wrench')
 WRENCH_NAMES = ('fx', 'fy', 'fz', 'tx', 'ty', 'tz')   # components: a subset, e.g. [fz]
@@ -44,6 +44,12 @@ class EstimatorConfig:
     stiction_torque: tuple[float, ...] = ()
     stiction_memory: bool = False
     uncertain_force_std: float = 1.0
+    # kalman: a step of the wrench (contact made or broken) detected from the innovation.
+    jump_detection: bool = True
+    jump_false_alarm: float = 1e-5
+    jump_force_std: float = 5.0
+    transient_uncertainty: float = 0.2
+    transient_time: float = 0.01
     components: tuple[str, ...] = ('force',)
     singular_threshold: float = 0.05
     tare_duration: float = 0.1
@@ -57,6 +63,12 @@ class EstimatorConfig:
     # coulomb_velocity / stribeck_velocity from (held-out residual); empty: keep the configured.
     calibration_friction_velocities: tuple[float, ...] = (0.0025, 0.005, 0.01, 0.02, 0.05)
     calibrating: bool = False
+    # calibration: online (estimation/online_calibration.py): the window of stamp time fitted,
+    # the refit period, and how long before / after a detected contact only the equations in
+    # the null space of J^T are used.
+    online_calibration_window: float = 20.0
+    online_calibration_period: float = 1.0
+    online_calibration_guard: float = 0.2
     max_gap: float = 0.1
     # Contact detection (estimation/contact.py, docs/ros.md): hysteresis on |F| and on each
     # external joint torque; empty contact_torque_threshold: contact_noise_multiple x the
@@ -69,6 +81,10 @@ class EstimatorConfig:
     # Relative inertia error of the model (contact.py): a joint's threshold grows by this x the
     # bound of its inertial torque error; 0: off.
     contact_inertia_error: float = 0.02
+    # A CUSUM per joint on the residual with its low-pass undone, whitened by the noise
+    # settings (contact.py); its height puts false alarms this many seconds apart.
+    contact_cusum: bool = True
+    contact_false_alarm_period: float = 3600.0
     # A saved calibration (ssarm_calibrate, ~/save_calibration; estimation/calibration_file.py):
     # theta of calibration_terms, the tare, and the chain it belongs to.
     calibration_file: str = ''          # node: loaded at start, written by ~/save_calibration
@@ -105,6 +121,12 @@ class EstimatorConfig:
                              f'(rad/s; empty: keep coulomb_velocity / stribeck_velocity), got '
                              f'{list(self.calibration_friction_velocities)}')
         _one_of('frame', self.frame, FRAMES)
+        if not (math.isfinite(self.jump_false_alarm) and 0.0 < self.jump_false_alarm < 1.0):
+            raise ValueError(f'jump_false_alarm must be a probability in (0, 1) (per sample), '
+                             f'got {self.jump_false_alarm}')
+        if not (math.isfinite(self.transient_uncertainty) and self.transient_uncertainty >= 0.0):
+            raise ValueError(f'transient_uncertainty must be a non-negative finite number (0: '
+                             f'off), got {self.transient_uncertainty}')
         for name in ('m_bar', 'r_w', 'r_v', 'disturbance_variance', 'velocity_variance'):
             values = getattr(self, name)
             if not all(math.isfinite(v) and v > 0.0 for v in values):
@@ -113,11 +135,13 @@ class EstimatorConfig:
             if name != 'm_bar' and not values:
                 raise ValueError(f'{name} needs at least one value')
         for name in ('cutoff', 'singular_threshold', 'max_gap', 'coulomb_velocity', 'force_rate',
-                     'stribeck_velocity', 'uncertain_force_std'):
+                     'stribeck_velocity', 'uncertain_force_std', 'jump_force_std',
+                     'transient_time'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f'{name} must be a positive finite number, got {value}')
-        for name in ('contact_force_threshold', 'contact_noise_multiple'):
+        for name in ('contact_force_threshold', 'contact_noise_multiple',
+                     'contact_false_alarm_period'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f'{name} must be a positive number, got {value}: a contact '
@@ -138,8 +162,13 @@ class EstimatorConfig:
                              f'{self.contact_min_duration}')
         if self.filter_order not in (1, 2):
             raise ValueError(f'filter_order must be 1 or 2, got {self.filter_order}')
+        for name in ('online_calibration_window', 'online_calibration_period'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f'{name} must be a positive finite number of seconds, got '
+                                 f'{value}')
         for name in ('tare_duration', 'calibration_duration', 'calibration_ridge',
-                     'robot_description_timeout'):
+                     'online_calibration_guard', 'robot_description_timeout'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f'{name} must be a non-negative finite number, got {value}')

@@ -25,6 +25,20 @@ low-pass. On top of that, two model uncertainties that vary with the motion:
   while a joint crosses a backlash dead band and hits the flank. The force threshold is scaled
   by the largest ratio (joint threshold with / without this term): the wrench is a linear map
   of the same residual, so its error bound grows at most by that factor.
+
+Sequential test (`cusum`, docs/ros.md): the thresholds above act on the low-passed residual,
+whose filter delays a step by 8 ms and spreads it over ~15. Beside them, a two-sided CUSUM
+(Page 1954; Basseville & Nikiforov 1993) per joint runs on the residual with its low-pass
+undone (the exact inverse of the estimator's sections) and whitened by the noise model: the
+residual's noise is the white torque noise w (r_v + disturbance_variance) plus the velocity
+noise through the residual's derivative, ~m_i (n_k - n_{k-1}) / dt (velocity_variance, m_i the
+joint's largest inertia), an MA(1) process whose innovations are white. Its whitening filter
+is a first-order low-pass with the MA pole theta_i, and L_theta[r] / sigma_w has unit variance.
+The stiction and inertia bounds pass through the same low-pass and are subtracted (a dead zone).
+The drift is half the joint threshold (the step the test is designed for), the decision height
+the one whose mean run length (Siegmund's approximation) puts the 2n one-sided tests' false
+alarms `false_alarm_period` seconds apart; a statistic is capped at its height, and the contact
+it starts ends once every statistic is below `release` x its height.
 """
 
 from __future__ import annotations
@@ -42,10 +56,15 @@ from ssarm_force_estimator.estimation.filters import lowpass_alpha, lowpass_nois
 NOMINAL_DT = 1e-3   # s: the sample time the noise variances refer to (as the estimator's)
 
 
-def residual_noise_std(config: EstimatorConfig, n: int) -> np.ndarray:
-    """Std (n,) of the low-passed joint residual at rest, from the config's noise settings."""
+def residual_noise_std(config: EstimatorConfig, n: int, filtered: bool = True) -> np.ndarray:
+    """Std (n,) of the low-passed joint residual at rest, from the config's noise settings.
+
+    filtered=False: of the white torque noise itself (per sample, before the low-pass).
+    """
     variance = (joint_vector(config.r_v, n, 'r_v')
                 + joint_vector(config.disturbance_variance, n, 'disturbance_variance'))
+    if not filtered:
+        return np.sqrt(variance)
     alpha = float(lowpass_alpha(NOMINAL_DT, config.cutoff))
     return np.sqrt(variance * lowpass_noise_factor(alpha, config.filter_order))
 
@@ -73,6 +92,41 @@ def inertia_bound(estimator: object) -> np.ndarray:
     return np.einsum('kii->ki', mass).max(axis=0)
 
 
+def velocity_noise_std(config: EstimatorConfig, n: int) -> np.ndarray:
+    """Std (n,) of the measured joint velocity noise, rad/s, from the config's noise settings."""
+    return np.sqrt(joint_vector(config.velocity_variance, n, 'velocity_variance'))
+
+
+def whitening_pole(noise_std: float, velocity_term: float) -> float:
+    """The MA(1) pole theta of w_k + c (n_k - n_{k-1}): std(w) noise_std, c std(n) velocity_term.
+
+    The process is e_k - theta e_{k-1} with white e: theta / (1 + theta^2) = c^2 / (s^2 + 2 c^2)
+    (lag-1 / lag-0 covariance), and (1 - theta) std(e) = s, so a first-order low-pass of pole
+    theta turns it into white noise of std s.
+    """
+    rho = velocity_term ** 2 / (noise_std ** 2 + 2.0 * velocity_term ** 2)
+    if rho <= 0.0:
+        return 0.0
+    return (1.0 - math.sqrt(max(0.0, 1.0 - 4.0 * rho * rho))) / (2.0 * rho)
+
+
+def cusum_height(drift: float, run_length: float) -> float:
+    """The decision height of a one-sided CUSUM (unit-variance Gaussian increments, drift k).
+
+    Siegmund's approximation of the mean run length without a change,
+    ARL0 = (exp(2 k (h + 1.166)) - 1 - 2 k (h + 1.166)) / (2 k^2), solved for h.
+    """
+    low, high = 0.0, 1e3
+    for _ in range(80):
+        h = 0.5 * (low + high)
+        x = 2.0 * drift * (h + 1.166)
+        if x > 700.0 or (math.exp(x) - 1.0 - x) / (2.0 * drift * drift) > run_length:
+            high = h
+        else:
+            low = h
+    return 0.5 * (low + high)
+
+
 class ContactDetector:
     """Contact or not, one sample at a time (`update`) or over a batch (`update_batch`)."""
 
@@ -80,7 +134,10 @@ class ContactDetector:
                  release: float = 0.5, min_duration: float = 0.0,
                  stiction: Sequence[float] | None = None, stribeck_velocity: float = 0.05,
                  inertia: Sequence[float] | None = None, inertia_error: float = 0.0,
-                 cutoff: float = 40.0, filter_order: int = 2, max_gap: float = 0.1) -> None:
+                 cutoff: float = 40.0, filter_order: int = 2, max_gap: float = 0.1,
+                 cusum: bool = False, noise_std: Sequence[float] | None = None,
+                 velocity_noise: Sequence[float] | None = None,
+                 false_alarm_period: float = 3600.0) -> None:
         torques = [float(v) for v in torque_thresholds]
         n = len(torques)
         if not (math.isfinite(force_threshold) and force_threshold > 0.0):
@@ -118,6 +175,27 @@ class ContactDetector:
         self.cutoff = float(cutoff)
         self.filter_order = int(filter_order)
         self.max_gap = float(max_gap)
+        if not (math.isfinite(false_alarm_period) and false_alarm_period > 0.0):
+            raise ValueError(f'contact_false_alarm_period must be a positive number of seconds, '
+                             f'got {false_alarm_period}: the sequential test needs a false '
+                             f'alarm rate to set its height')
+        self.cusum = bool(cusum)
+        self.false_alarm_period = float(false_alarm_period)
+        if self.cusum:
+            sigma = [] if noise_std is None else [float(v) for v in noise_std]
+            if len(sigma) != n or not all(math.isfinite(v) and v > 0.0 for v in sigma):
+                raise ValueError(f'the sequential test needs {n} residual noise stds > 0 (N m), '
+                                 f'got {sigma}')
+            vel = [0.0] * n if velocity_noise is None else [float(v) for v in velocity_noise]
+            if len(vel) != n or not all(math.isfinite(v) and v >= 0.0 for v in vel):
+                raise ValueError(f'velocity noise must be {n} stds >= 0 (rad/s), got {vel}')
+            # Joint i: increments (L_theta[r] -/+ L_theta[bound]) / sigma - drift, height h_i.
+            self._theta = tuple(whitening_pole(sg, m * v / NOMINAL_DT)
+                                for sg, m, v in zip(sigma, mass, vel, strict=True))
+            self._inv_sigma = tuple(1.0 / sg for sg in sigma)
+            self._drift = tuple(0.5 * tau / sg for tau, sg in zip(torques, sigma, strict=True))
+            tests = 2.0 * n * self.false_alarm_period / NOMINAL_DT   # ARL0 of one test, samples
+            self.heights = tuple(cusum_height(k, tests) for k in self._drift)
         self._sticky = any(band)
         self._inertial = self.inertia_error > 0.0 and any(mass)
         # Joint i's inertial term is gain_i x sqrt(sum_j m_j a_j^2).
@@ -134,7 +212,9 @@ class ContactDetector:
                    config.contact_release, config.contact_min_duration, stiction,
                    stribeck_velocity or config.stribeck_velocity, inertia,
                    config.contact_inertia_error, config.cutoff, config.filter_order,
-                   config.max_gap)
+                   config.max_gap, config.contact_cusum,
+                   residual_noise_std(config, n, filtered=False),
+                   velocity_noise_std(config, n), config.contact_false_alarm_period)
 
     @classmethod
     def for_estimator(cls, config: EstimatorConfig, estimator: object) -> ContactDetector:
@@ -143,7 +223,8 @@ class ContactDetector:
         The Stribeck velocity is the one of the estimator's friction model (its calibration's
         regressor, which may have chosen it), else the config's.
         """
-        inertia = inertia_bound(estimator) if config.contact_inertia_error > 0.0 else None
+        inertia = (inertia_bound(estimator)
+                   if config.contact_inertia_error > 0.0 or config.contact_cusum else None)
         regressor = getattr(estimator, 'regressor', None)
         return cls.from_config(config, estimator.n,  # type: ignore[attr-defined]
                                stiction_band(estimator), inertia,
@@ -161,6 +242,17 @@ class ContactDetector:
         self._alpha = (math.nan, 0.0)      # (dt, pole) of the last step
         self._w1 = [1.0] * n               # the stiction weights through the low-pass
         self._weight = [1.0] * n
+        self._raw_weight = [1.0] * n       # ... and at the current velocity
+        self._inertial1 = 0.0              # the inertial bound through the first section
+        # The sequential test: its stamp, the residual's inverse filter states (the residual
+        # and its first section's output), the whitened residual and bound, the statistics.
+        self._c_stamp: float | None = None
+        self._y = [0.0] * n
+        self._u = [0.0] * n
+        self._z = [0.0] * n
+        self._bz = [0.0] * n
+        self._gp = [0.0] * n
+        self._gm = [0.0] * n
 
     def _motion(self, stamp: float, qd: Sequence[float]) -> float:
         """Advance the filters on qd; return sqrt(sum_j m_j a_j^2) (0 without the term).
@@ -176,9 +268,12 @@ class ContactDetector:
         v = self.stribeck_velocity
         exp = math.exp
         weight = [exp(-(rate / v) * (rate / v)) for rate in qd] if self._sticky else None
+        if weight is not None:
+            self._raw_weight = weight
         if prev is None or not 0.0 < step <= self.max_gap:   # start or gap: at rest, qdd = 0
             self._acc1 = [0.0] * len(self._acc1)
             self._acc2 = [0.0] * len(self._acc2)
+            self._inertial1 = 0.0
             if weight is not None:
                 self._w1 = list(weight)
                 self._weight = list(weight)
@@ -196,14 +291,74 @@ class ContactDetector:
         if not self._inertial:
             return 0.0
         acc1, acc2 = self._acc1, self._acc2
-        total = 0.0
+        total = total1 = 0.0
         c = b / step
         for j, m in enumerate(self.inertia):
             x = acc1[j] = a * acc1[j] + c * (qd[j] - prev[j])
+            total1 += m * x * x
             if second:
                 x = acc2[j] = a * acc2[j] + b * x
             total += m * x * x
+        self._inertial1 = math.sqrt(total1)
         return math.sqrt(total)
+
+    def _sequential(self, stamp: float, torque: Sequence[float], sticky: bool
+                    ) -> tuple[bool, bool]:
+        """Advance the CUSUMs on one sample; return (any at its height, any above release).
+
+        The residual's low-pass is undone section by section (y = a y_prev + (1 - a) u, so
+        u = (y - a y_prev) / (1 - a)), whitened by the joint's first-order low-pass of pole
+        theta, and so is its bound (stiction band x the weight at the current velocity, plus
+        the inertial bound of the first section's acceleration: the raw residual sees both
+        without the filter's delay).
+        """
+        last = self._c_stamp
+        self._c_stamp = stamp
+        step = 0.0 if last is None else stamp - last
+        n = len(self._z)
+        band, weight = self.stiction, self._raw_weight
+        inertial = self._inertial1 if self._inertial else 0.0
+        gain = self._gain
+        if last is None or not 0.0 < step <= self.max_gap:   # the residual's filter restarts
+            self._y = list(torque)
+            self._u = list(torque)
+            self._z = list(torque)
+            self._bz = [(band[j] * weight[j] if sticky else 0.0) + gain[j] * inertial
+                        for j in range(n)]
+            self._gp = [0.0] * n
+            self._gm = [0.0] * n
+            return False, False
+        if self._alpha[0] != step:
+            self._alpha = (step, math.exp(-2.0 * math.pi * self.cutoff * step))
+        a = self._alpha[1]
+        inv_b = 1.0 / (1.0 - a)
+        second = self.filter_order == 2
+        ys, us, zs, bzs, gps, gms = self._y, self._u, self._z, self._bz, self._gp, self._gm
+        release = self.release
+        fired = held = False
+        for j, y in enumerate(torque):
+            r = (y - a * ys[j]) * inv_b
+            ys[j] = y
+            if second:
+                r, us[j] = (r - a * us[j]) * inv_b, r
+            th = self._theta[j]
+            bound = gain[j] * inertial
+            if sticky:
+                bound += band[j] * weight[j]
+            z = zs[j] = th * zs[j] + (1.0 - th) * r
+            bz = bzs[j] = th * bzs[j] + (1.0 - th) * bound
+            inv_sigma, height = self._inv_sigma[j], self.heights[j]
+            x = z * inv_sigma
+            c = bz * inv_sigma + self._drift[j]
+            gp = gps[j] + x - c
+            gp = gps[j] = height if gp > height else (gp if gp > 0.0 else 0.0)
+            gm = gms[j] - x - c
+            gm = gms[j] = height if gm > height else (gm if gm > 0.0 else 0.0)
+            if gp >= height or gm >= height:
+                fired = True
+            if gp > release * height or gm > release * height:
+                held = True
+        return fired, held
 
     def _level(self, force_norm: float, torque: Sequence[float], sticky: bool,
                scale: float, inertial: float) -> bool:
@@ -234,10 +389,16 @@ class ContactDetector:
         moving = qd is not None and (self._sticky or self._inertial)
         inertial = self._motion(stamp, qd) if moving else 0.0
         sticky = self._sticky and qd is not None
+        fired = held = False
+        if not moving:
+            self._inertial1 = 0.0
+        if self.cusum:
+            fired, held = self._sequential(stamp, torque, sticky)
         if self.in_contact:   # all below release
-            wants = not self._level(force_norm, torque, sticky, self.release, inertial)
+            wants = not (held or self._level(force_norm, torque, sticky, self.release,
+                                             inertial))
         else:
-            wants = self._level(force_norm, torque, sticky, 1.0, inertial)
+            wants = fired or self._level(force_norm, torque, sticky, 1.0, inertial)
         if not wants:
             self._since = None
             return self.in_contact

@@ -10,11 +10,14 @@ import pytest
 from ssarm_force_estimator.estimation import EstimatorConfig, make_estimator
 from ssarm_force_estimator.estimation.contact import (
     ContactDetector,
+    cusum_height,
     inertia_bound,
     residual_noise_std,
     stiction_band,
     torque_thresholds,
+    whitening_pole,
 )
+from ssarm_force_estimator.estimation.filters import lowpass_alpha
 
 
 def test_hysteresis_on_the_joint_torques_and_on_the_force() -> None:
@@ -75,6 +78,8 @@ def test_a_slow_joint_gets_its_stiction_band_on_top() -> None:
     ({'contact_min_duration': -0.1}, 'contact_min_duration'),
     ({'contact_inertia_error': -0.01}, 'contact_inertia_error must be >= 0'),
     ({'contact_inertia_error': float('nan')}, 'contact_inertia_error must be >= 0'),
+    ({'contact_false_alarm_period': 0.0}, 'contact_false_alarm_period must be a positive'),
+    ({'contact_false_alarm_period': -60.0}, 'contact_false_alarm_period must be a positive'),
 ])
 def test_non_positive_thresholds_are_rejected_with_the_reason(kwargs, reason) -> None:
     with pytest.raises(ValueError, match=reason):
@@ -209,8 +214,12 @@ def test_inertia_bound_is_the_largest_diagonal_over_the_joint_range(nominal) -> 
     assert np.all(bound > 0.0)
     detector = ContactDetector.for_estimator(EstimatorConfig(), estimator)
     assert np.allclose(detector.inertia, bound)
-    off = ContactDetector.for_estimator(EstimatorConfig(contact_inertia_error=0.0), estimator)
+    off = ContactDetector.for_estimator(
+        EstimatorConfig(contact_inertia_error=0.0, contact_cusum=False), estimator)
     assert not any(off.inertia)
+    # The sequential test needs the bound for its velocity noise term, the inertial term off.
+    cusum = ContactDetector.for_estimator(EstimatorConfig(contact_inertia_error=0.0), estimator)
+    assert np.allclose(cusum.inertia, bound) and not cusum._inertial
 
 
 def test_the_stiction_weight_uses_the_estimators_stribeck_velocity(nominal) -> None:
@@ -219,3 +228,130 @@ def test_the_stiction_weight_uses_the_estimators_stribeck_velocity(nominal) -> N
         estimator.config.stribeck_velocity)
     estimator.regressor.stribeck_velocity = 0.01    # as a calibration that chose it
     assert ContactDetector.for_estimator(estimator.config, estimator).stribeck_velocity == 0.01
+
+
+# --- the sequential test (CUSUM) -------------------------------------------------------------
+
+def test_the_whitening_pole_turns_torque_plus_differenced_velocity_noise_white() -> None:
+    rng = np.random.default_rng(2)
+    sigma, c = 0.28, 1.2                       # N m; m sigma_v / dt, N m
+    w, v = rng.normal(0.0, sigma, 400_000), rng.normal(0.0, 1.0, 400_001)
+    r = w + c * np.diff(v)                     # the residual's noise: an MA(1) process
+    theta = whitening_pole(sigma, c)
+    assert 0.0 < theta < 1.0
+    z = np.empty_like(r)
+    state = 0.0
+    for k, x in enumerate(r.tolist()):
+        state = z[k] = theta * state + (1.0 - theta) * x
+    assert np.std(z) == pytest.approx(sigma, rel=0.02)          # white, of the torque's std
+    for lag in (1, 2, 5):
+        assert abs(np.corrcoef(z[:-lag], z[lag:])[0, 1]) < 0.01
+    assert whitening_pole(sigma, 0.0) == 0.0   # no velocity noise: nothing to whiten
+
+
+def test_the_cusum_height_gives_the_stated_mean_run_length() -> None:
+    # Monte Carlo: 4000 one-sided CUSUMs on N(0, 1) increments, drift 0.5, ARL0 500 samples.
+    rng = np.random.default_rng(3)
+    drift, run_length = 0.5, 500.0
+    height = cusum_height(drift, run_length)
+    g = np.zeros(4000)
+    alive = np.ones(4000, dtype=bool)
+    stopped = np.zeros(4000)
+    for k in range(1, 6000):
+        g = np.maximum(0.0, g + rng.normal(size=4000) - drift)
+        hit = alive & (g >= height)
+        stopped[hit] = k
+        alive &= ~hit
+    stopped[alive] = 6000
+    assert np.mean(stopped) == pytest.approx(run_length, rel=0.15)
+    assert cusum_height(1.0, 1e7) > cusum_height(1.0, 1e5) > 0.0
+
+
+def _filtered(residual: np.ndarray, cutoff: float = 40.0) -> np.ndarray:
+    """The estimator's residual low-pass (two first-order sections at 1 kHz) of (N, n) rows."""
+    a = float(lowpass_alpha(1e-3, cutoff))
+    out = residual.copy()
+    for _ in range(2):
+        state = out[0].copy()
+        for k in range(len(out)):
+            state = out[k] = a * state + (1.0 - a) * out[k]
+    return out
+
+
+def _sequential(**kwargs) -> ContactDetector:
+    """A 2-joint detector with the thresholds and noise of the default config."""
+    config = EstimatorConfig()
+    return ContactDetector(5.0, torque_thresholds(config, 2), cusum=True,
+                           noise_std=residual_noise_std(config, 2, filtered=False),
+                           velocity_noise=[0.001, 0.001], inertia=[1.0, 0.2], **kwargs)
+
+
+def test_the_cusum_finds_a_step_before_the_thresholds_and_stays_quiet_in_noise() -> None:
+    rng = np.random.default_rng(4)
+    count = 60_000
+    stamps = np.arange(count) * 1e-3
+    sigma = float(residual_noise_std(EstimatorConfig(), 1, filtered=False)[0])
+    noise = rng.normal(0.0, sigma, (count, 2)) + 1.0 * np.diff(
+        rng.normal(0.0, 1.0, (count + 1, 2)), axis=0) * np.array([1.0, 0.2])
+    noise[:100] = 0.0   # a quiet start (the level path's filter starts at the first sample)
+    quiet = _sequential().update_batch(stamps, np.zeros(count), _filtered(noise))
+    assert not quiet.any()                     # 60 s of the modelled noise: no alarm
+    step = noise[:2000].copy()
+    step[1000:, 1] += 0.7                      # a 0.7 N m contact on joint 2 at 1 s
+    torque = _filtered(step)
+    seq = _sequential().update_batch(stamps[:2000], np.zeros(2000), torque)
+    level = ContactDetector(5.0, torque_thresholds(EstimatorConfig(), 2)).update_batch(
+        stamps[:2000], np.zeros(2000), torque)
+    assert not seq[:1000].any() and seq[1100:].all()
+    assert int(seq.argmax()) - 1000 < 10       # samples: ms
+    assert int(seq.argmax()) < int(level.argmax())
+    assert _sequential().heights[0] > 0.0
+
+
+def test_the_cusum_restarts_on_a_gap_and_its_bound_covers_a_stuck_joint() -> None:
+    detector = _sequential(stiction=[1.0, 0.0])
+    stamps = np.arange(400) * 1e-3
+    # The residual jumping by 0.25 N m (below the drift, 0.28) over a gap, where the
+    # estimator's filter restarts: no alarm. Without the restart the inverse filter would
+    # read the jump as a 5 N m spike.
+    assert not detector.update_batch(stamps, np.zeros(400), np.zeros((400, 2))).any()
+    jump = np.tile([0.0, 0.25], (400, 1))
+    assert not detector.update_batch(1.0 + stamps, np.zeros(400), jump).any()
+    assert _sequential().update_batch(np.r_[stamps, 0.4 + stamps], np.zeros(800),
+                                      np.vstack([np.zeros((400, 2)), jump])).any()
+    # 0.9 N m on a stuck joint whose band is 1 N m: friction, not contact ...
+    stuck = np.tile([0.9, 0.0], (400, 1))
+    torque = _filtered(np.vstack([np.zeros((100, 2)), stuck[100:]]))
+    at_rest = _sequential(stiction=[1.0, 0.0]).update_batch(stamps, np.zeros(400), torque,
+                                                            np.zeros((400, 2)))
+    assert not at_rest.any()
+    # ... while the joint slides it is one.
+    sliding = _sequential(stiction=[1.0, 0.0]).update_batch(
+        stamps, np.zeros(400), torque, np.full((400, 2), 0.5))
+    assert sliding[120:].all()
+
+
+def test_the_cusum_contact_ends_after_the_push_and_batch_equals_one_at_a_time() -> None:
+    rng = np.random.default_rng(5)
+    stamps = np.cumsum(rng.uniform(0.8e-3, 1.2e-3, 3000))
+    raw = rng.normal(0.0, 0.25, (3000, 2))
+    raw[1000:1500, 0] += 1.0
+    torque = _filtered(raw)
+    qd = np.cumsum(rng.normal(0.0, 0.02, (3000, 2)), axis=0)
+    one = _sequential(stiction=[0.3, 0.0], inertia_error=0.05)
+    expected = [one.update(t, 0.0, tau, v) for t, tau, v in zip(stamps, torque, qd, strict=True)]
+    got = _sequential(stiction=[0.3, 0.0], inertia_error=0.05).update_batch(
+        stamps, np.zeros(3000), torque, qd)
+    assert got.tolist() == expected
+    assert got[1030:1500].all() and not got[1600:].any()
+
+
+def test_the_sequential_test_checks_its_arguments() -> None:
+    with pytest.raises(ValueError, match='contact_false_alarm_period must be a positive'):
+        _sequential(false_alarm_period=0.0)
+    with pytest.raises(ValueError, match='residual noise stds'):
+        ContactDetector(5.0, [0.5], cusum=True, noise_std=[0.0])
+    off = ContactDetector.from_config(EstimatorConfig(contact_cusum=False), 4)
+    assert not off.cusum
+    on = ContactDetector.from_config(EstimatorConfig(), 4)
+    assert on.cusum and len(on.heights) == 4

@@ -38,6 +38,18 @@ ssarm_estimator:
     #                              holding torque; false: a fresh draw per sample (more accurate
     #                              on the benchmark, docs/estimator.md 2c)
     uncertain_force_std: 1.0     # N: flag poorly_determined (~/status WARN) above this std
+    # A step of the wrench (contact made or broken) shows as an innovation the model's noise
+    # does not explain: above the chi-square(n) quantile of jump_false_alarm the force prior
+    # widens by jump_force_std^2 at that very sample, so the step is followed at once
+    # instead of through the random walk's lag (docs/estimator.md, section 2d).
+    jump_detection: true
+    jump_false_alarm: 0.00001    # per sample: the noise taken for a jump (threshold 28.5, n = 4)
+    jump_force_std: 5.0          # N: size of a force jump, added to each component's prior
+    # A torque transient that accelerates the links (a backlash impact) is cancelled by the
+    # residual only as far as M is right: min(|d tau|, |d (M qdd)|) per sample, held with a
+    # decaying maximum, times transient_uncertainty is a torque std on every joint.
+    transient_uncertainty: 0.2   # fraction of the transient (0: off)
+    transient_time: 0.01         # s: time constant of the hold
     # Wrench components estimated: [force] (3) | [wrench] (6; needs n >= 6 joints) | any names
     # of fx fy fz tx ty tz. A task that knows its contact normal can ask for fewer, e.g. [fz]
     # (config/estimator_wiping.yaml): one unknown, n - 1 joints of redundancy.

@@ -67,6 +67,15 @@ DESCRIPTIONS = {
                        'growing with the stuck time) rather than a fresh draw per sample',
     'uncertain_force_std': 'flag poorly_determined (~/status WARN) while the estimate\'s std, '
                            'sqrt of its covariance trace, exceeds this, N',
+    'jump_detection': 'a normalised innovation above the chi-square quantile of '
+                      'jump_false_alarm is a step of the wrench: its prior widens (kalman)',
+    'jump_false_alarm': 'probability per sample that the model\'s own noise is taken for a '
+                        'jump (sets the chi-square threshold)',
+    'jump_force_std': 'standard deviation of a force jump, N: added to each component\'s '
+                      'prior when a jump is detected',
+    'transient_uncertainty': 'model error of a joint-torque transient that accelerates the '
+                             'links (a backlash impact), as a fraction of it (0: off; kalman)',
+    'transient_time': 'time constant of the decaying hold of that transient, s',
     'singular_threshold': 'smallest singular value of J^T below which the solution is damped, m',
     'tare_duration': 'seconds averaged by the start-up tare and by ~/tare (0 = one sample)',
     'calibration': 'off | startup (fit while the start-up window lasts) | manual (calibrating)',
@@ -112,7 +121,8 @@ DESCRIPTIONS = {
 READ_ONLY = ('reliable', 'input_topic', 'output_topic', *DESCRIPTION_PARAMETERS)
 RANGES = {'cutoff': (0.01, 1000.0), 'singular_threshold': (1e-6, 10.0),
           'tare_duration': (0.0, 60.0), 'calibration_duration': (0.0, 3600.0),
-          'max_gap': (1e-4, 3600.0)}
+          'max_gap': (1e-4, 3600.0), 'jump_false_alarm': (1e-15, 0.5),
+          'transient_uncertainty': (0.0, 10.0)}
 STATUS_PERIOD = 0.1      # s of stamp time between ~/status messages
 CONTACT_PERIOD = 0.1     # s of stamp time between ~/contact messages without a change
 WARN_PERIOD = 2.0        # s between repeated warnings of one kind
@@ -207,6 +217,7 @@ class EstimatorNode(Node):
         self._contact_pub = self.create_publisher(Bool, '~/contact', 10)
         self._torque_encoder: JointStateEncoder | None = None
         self._detector: ContactDetector | None = None
+        self._contact_theta: Any = None   # the estimator's model the detector last saw
         self._contact: bool | None = None
         self._last_contact = -math.inf
         # Tare, calibrating on/off and start (a new estimator, e.g. once the arm is known),
@@ -402,6 +413,10 @@ class EstimatorNode(Node):
         self._torque_pub.publish(self._torque_encoder.encode(sec, nanosec, position.tolist(),
                                                              rates, torque))
         flags = estimate.flags
+        theta = getattr(self.estimator, 'theta', None)
+        if theta is not self._contact_theta:   # a new model (online refit): the residual jumps
+            self._contact_theta = theta
+            self._detector.restart()
         if 'taring' in flags or 'calibrating' in flags:   # declared free: no contact
             self._detector.reset()
             contact = False

@@ -9,9 +9,17 @@ The filter runs on the UNFILTERED residual rho_k = M (qd_k - qd_{k-1}) / dt + h 
 velocity noise is what it is, a measurement noise, not a differentiated one, and no low-pass
 delay is added. The residual low-pass (`cutoff`) still serves the tare and the free-motion
 calibration, which average or fit it.
+Jumps (`jump_detection`): an innovation too large for the model (normalised innovation squared
+above the chi-square(n) quantile of `jump_false_alarm`) is taken for a step of the wrench at
+that sample, whose prior then gets `jump_force_std^2` more, so the filter follows a contact
+made or broken within that sample instead of lagging it by the random walk's time constant.
+Torque transients (`transient_uncertainty`) add a model-error variance to every joint so that
+a backlash impact (which the residual cancels only as far as M is right) is not such a jump.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -22,12 +30,41 @@ from ssarm_force_estimator.estimation.kernels import (
     acceleration_dynamics_kalman,
     dynamics_kalman,
     joint_torque_variance,
+    torque_transient_variance,
 )
 from ssarm_force_estimator.estimation.noise import NoiseStatistics
 from ssarm_force_estimator.estimation.projection import damping, input_matrix
 from ssarm_force_estimator.model import RobotModel
 
 NOMINAL_DT = 1e-3
+
+
+def chi_square_quantile(dof: int, tail: float) -> float:
+    """Return x with P(chi-square(dof) > x) = tail (0 < tail < 1), by bisection."""
+    def survival(x: float) -> float:
+        half = 0.5 * x
+        if dof % 2 == 0:
+            term, total = 1.0, 1.0
+            for i in range(1, dof // 2):
+                term *= half / i
+                total += term
+            return math.exp(-half) * total
+        total = math.erfc(math.sqrt(half))
+        term = math.sqrt(half) / math.gamma(1.5)
+        for i in range(1, (dof + 1) // 2):
+            total += math.exp(-half) * term
+            term *= half / (i + 0.5)
+        return total
+    low, high = 0.0, 1.0
+    while survival(high) > tail:
+        high *= 2.0
+    for _ in range(200):
+        mid = 0.5 * (low + high)
+        if survival(mid) > tail:
+            low = mid
+        else:
+            high = mid
+    return 0.5 * (low + high)
 
 
 class KalmanEstimator(Estimator):
@@ -50,6 +87,12 @@ class KalmanEstimator(Estimator):
         # (a saved calibration loaded at construction sizes it too)
         self.stiction_variance = self._stiction(self.theta if self.calibrated else None)
         self._qd_run = np.zeros((0, self.n))
+        self._tau_run = np.zeros((0, self.n))
+        self.jumps = 0   # force jumps detected since construction (jump_detection)
+        self._jump_threshold = (chi_square_quantile(self.n, config.jump_false_alarm)
+                                if config.jump_detection else 0.0)
+        self._transient = np.full(3 * self.n + 1, np.nan)
+        self._transient[3 * self.n] = 0.0
 
     def _method_restart(self) -> None:
         self._started = False
@@ -113,6 +156,7 @@ class KalmanEstimator(Estimator):
     def _run(self, stamps: np.ndarray, dt: np.ndarray, q: np.ndarray, qd: np.ndarray,
              tau: np.ndarray) -> np.ndarray:
         self._qd_run = qd
+        self._tau_run = tau
         return super()._run(stamps, dt, q, qd, tau)
 
     def _start(self, g0: np.ndarray, rho0: np.ndarray) -> np.ndarray:
@@ -125,6 +169,8 @@ class KalmanEstimator(Estimator):
         self._p[:n, :n] = np.diag(self.velocity_variance)
         self._p[n:, n:] = cov
         self._stuck = np.zeros(n)   # samples each joint has stuck (joint_torque_variance)
+        self._transient = np.full(3 * n + 1, np.nan)   # torque_transient_variance's state
+        self._transient[3 * n] = 0.0
         self._started = True
         return force
 
@@ -145,13 +191,28 @@ class KalmanEstimator(Estimator):
             np.ascontiguousarray(qd, dtype=float),
             self.torque_variance, self.stiction_variance, self._stribeck_velocity(),
             float(self.config.stiction_memory), self._stuck)
-        forces, self._delta, self._force, self._p = dynamics_kalman(
+        dt = np.ascontiguousarray(sig.dt[start + k0:stop])
+        if self.config.transient_uncertainty > 0.0:
+            tau = np.ascontiguousarray(self._tau_run[start + k0:stop], dtype=float)
+            variance += torque_transient_variance(
+                tau, np.ascontiguousarray(qd, dtype=float),
+                np.ascontiguousarray(sig.mass[start + k0:stop]), dt,
+                self.config.transient_uncertainty, self.config.transient_time,
+                self._transient)[:, None]
+        forces, self._delta, self._force, self._p, jumped = dynamics_kalman(
             np.ascontiguousarray(sig.mass[start + k0:stop]), np.ascontiguousarray(g_all[k0:]),
-            np.ascontiguousarray(unfiltered[k0:]), np.ascontiguousarray(sig.dt[start + k0:stop]),
-            variance, self.velocity_variance, self._q_f, self._delta, self._force, self._p)
+            np.ascontiguousarray(unfiltered[k0:]), dt, variance, self.velocity_variance,
+            self._q_f, self._delta, self._force, self._p, self._jump_threshold,
+            self._jump_variance)
+        self.jumps += int(np.count_nonzero(jumped))
         out[k0:] = forces
         self._last_cov = self._p[self.n:, self.n:]
         return out, singular
+
+    @property
+    def _jump_variance(self) -> float:
+        """Variance added to each wrench component's prior at a detected jump."""
+        return float(self.config.jump_force_std ** 2)
 
     @property
     def _q_f(self) -> float:
@@ -167,13 +228,16 @@ class KalmanEstimator(Estimator):
             return None
         if self._indices_array is None:
             self._indices_array = np.array(self.indices, dtype=np.int64)
-        wrench, singular, self._delta, self._force, self._p, last_raw = \
+        wrench, singular, self._delta, self._force, self._p, last_raw, jumped = \
             acceleration_dynamics_kalman(
                 np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(qd, dtype=float),
                 np.ascontiguousarray(tau, dtype=float), dt, *arguments, self.r_tare,
                 self._indices_array, self.torque_variance, self.velocity_variance, self._q_f,
                 self._delta, self._force, self._p, self.config.singular_threshold,
                 self.stiction_variance, self._stribeck_velocity(),
-                float(self.config.stiction_memory), self._stuck)
+                float(self.config.stiction_memory), self._stuck,
+                float(self.config.transient_uncertainty), float(self.config.transient_time),
+                self._transient, self._jump_threshold, self._jump_variance)
+        self.jumps += int(np.count_nonzero(jumped))
         self._last_cov = self._p[self.n:, self.n:]
         return wrench, singular, last_raw

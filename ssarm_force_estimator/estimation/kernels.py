@@ -220,10 +220,57 @@ def joint_torque_variance(qd: np.ndarray, variance: np.ndarray, stiction: np.nda
 
 
 @numba.njit(cache=True)
+def torque_transient_variance(tau: np.ndarray, qd: np.ndarray, mass: np.ndarray,
+                              dt: np.ndarray, coefficient: float, time_constant: float,
+                              state: np.ndarray) -> np.ndarray:
+    """Return the model-error variance of joint-torque transients per sample (N,), every joint.
+
+    A torque transient that accelerates the links (a backlash impact, a collision of the
+    links) is cancelled in the residual M qdd + h - tau only as far as the model's inertia is
+    right, and through the inertia coupling the error reaches every joint. Its size per sample
+    is d_k = min(|tau_k - tau_{k-1}|, |a_k - a_{k-1}|), the change of the measured torque
+    where the inertial torque a = M (qd_k - qd_{k-1}) / dt changes as much (norms over the
+    joints): a step of an external force changes one of them, not both. d is held with a
+    decaying maximum, hold_k = max(d_k, exp(-dt_k / time_constant) hold_{k-1}), and the
+    variance is (coefficient hold_k)^2. state (3 n + 1,): the previous torque, velocity and
+    inertial torque (NaN: none yet) and the hold, carried between calls.
+    """
+    count, n = tau.shape
+    out = np.empty(count)
+    accel = np.empty(n)
+    for k in range(count):
+        d_tau = 0.0
+        d_acc = 0.0
+        have_tau = not np.isnan(state[0])
+        have_acc = have_tau and not np.isnan(state[2 * n])
+        if have_tau:
+            for i in range(n):
+                acc = 0.0
+                for c in range(n):
+                    acc += mass[k, i, c] * (qd[k, c] - state[n + c])
+                accel[i] = acc / dt[k]
+        for i in range(n):
+            x = tau[k, i] - state[i]
+            d_tau += x * x
+            if have_acc:
+                y = accel[i] - state[2 * n + i]
+                d_acc += y * y
+            state[i] = tau[k, i]
+            state[n + i] = qd[k, i]
+            state[2 * n + i] = accel[i] if have_tau else np.nan
+        d = np.sqrt(min(d_tau, d_acc)) if have_acc else 0.0
+        hold = state[3 * n] * np.exp(-dt[k] / time_constant)
+        state[3 * n] = d if d > hold else hold
+        out[k] = (coefficient * state[3 * n]) ** 2
+    return out
+
+
+@numba.njit(cache=True)
 def dynamics_kalman(mass: np.ndarray, g_all: np.ndarray, rho: np.ndarray, dt: np.ndarray,
                     torque_variance: np.ndarray, velocity_variance: np.ndarray, q_f: float,
-                    delta: np.ndarray, force: np.ndarray, p: np.ndarray
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                    delta: np.ndarray, force: np.ndarray, p: np.ndarray,
+                    jump_threshold: float, jump_variance: float
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Run the Kalman filter of joint velocity and wrench over N samples.
 
     State [v; F] (n + m): v_k = v_{k-1} + dt M^-1 (tau - h + G F_k + w), w white joint torque
@@ -231,12 +278,18 @@ def dynamics_kalman(mass: np.ndarray, g_all: np.ndarray, rho: np.ndarray, dt: np
     q_f I); measured qd_k = v_k + (var diag(velocity_variance)). In terms of the unfiltered
     residual rho_k = M (qd_k - qd_{k-1}) / dt + h - tau (minus the tare), the innovation is
     qd_k - v_k^- = -delta_{k-1} + dt M^-1 (rho_k - G F), with delta = v_hat - qd the filtered
-    minus the measured velocity, so neither v nor h is needed. Returns (forces (N, m), delta,
-    force, P).
+    minus the measured velocity, so neither v nor h is needed.
+    Jumps: when the normalised innovation squared e^T S^-1 e exceeds jump_threshold (a
+    chi-square(n) quantile), the wrench is taken to have jumped at this sample: its prior gets
+    jump_variance I more (P^- += Phi diag(0, jump_variance I) Phi^T) before the gain is
+    formed, so the filter converges to the new force within this sample's update instead of
+    lagging behind it (jump_threshold <= 0: never). Returns (forces (N, m), delta, force, P,
+    jumped (N,) bool).
     """
     count, n, m = g_all.shape
     size = n + m
     out = np.empty((count, m))
+    jumped = np.zeros(count, dtype=np.bool_)
     delta = delta.copy()
     force = force.copy()
     p = p.copy()
@@ -297,6 +350,31 @@ def dynamics_kalman(mass: np.ndarray, g_all: np.ndarray, rho: np.ndarray, dt: np
                 s_matrix[r, c] = 0.5 * (p[r, c] + p[c, r])
             s_matrix[r, r] += velocity_variance[r]
         spd_inverse_into(s_matrix, s_inv, work_a, work_b)
+        if jump_threshold > 0.0:
+            nis = 0.0
+            for r in range(n):
+                acc = 0.0
+                for c in range(n):
+                    acc += s_inv[r, c] * e[c]
+                nis += e[r] * acc
+            if nis > jump_threshold:
+                jumped[k] = True
+                for r in range(n):
+                    for c in range(n):
+                        acc = 0.0
+                        for j in range(m):
+                            acc += b[r, j] * b[c, j]
+                        p[r, c] += jump_variance * acc
+                    for j in range(m):
+                        p[r, n + j] += jump_variance * b[r, j]
+                        p[n + j, r] += jump_variance * b[r, j]
+                for j in range(m):
+                    p[n + j, n + j] += jump_variance
+                for r in range(n):
+                    for c in range(n):
+                        s_matrix[r, c] = 0.5 * (p[r, c] + p[c, r])
+                    s_matrix[r, r] += velocity_variance[r]
+                spd_inverse_into(s_matrix, s_inv, work_a, work_b)
         for r in range(size):
             for c in range(n):
                 acc = 0.0
@@ -323,7 +401,7 @@ def dynamics_kalman(mass: np.ndarray, g_all: np.ndarray, rho: np.ndarray, dt: np
         for r in range(size):
             for c in range(size):
                 p[r, c] = 0.5 * (pk[r, c] + pk[c, r])
-    return out, delta, force, p
+    return out, delta, force, p, jumped
 
 
 @numba.njit(cache=True)
@@ -336,13 +414,16 @@ def acceleration_dynamics_kalman(q: np.ndarray, qd: np.ndarray, tau: np.ndarray,
                                  q_f: float, delta: np.ndarray, force: np.ndarray,
                                  p: np.ndarray, threshold: float, stiction: np.ndarray,
                                  stribeck_velocity: float, memory: float,
-                                 stuck: np.ndarray) -> tuple:
+                                 stuck: np.ndarray, transient: float, transient_time: float,
+                                 transient_state: np.ndarray, jump_threshold: float,
+                                 jump_variance: float) -> tuple:
     """Run the kalman method's steady state over N samples in one compiled call.
 
     Fused: acceleration_residual, the tare, G = J^T S, the singularity flags, filter_mass,
-    joint_torque_variance and dynamics_kalman on the unfiltered residual. Returns the
-    wrenches (N, 6), singular flags (N,), the filter's delta, force and P, and the last
-    low-passed residual (what a tare takes); `stuck` is updated in place. Start-up, tare and
+    joint_torque_variance (+ torque_transient_variance if transient > 0) and dynamics_kalman
+    on the unfiltered residual. Returns the wrenches (N, 6), singular flags (N,), the
+    filter's delta, force and P, the last low-passed residual (what a tare takes) and the
+    jump flags (N,); `stuck` and `transient_state` are updated in place. Start-up, tare and
     calibration windows run the general (unfused) path.
     """
     jac, residual, correction, _, unfiltered, frames = acceleration_residual(
@@ -364,10 +445,17 @@ def acceleration_dynamics_kalman(q: np.ndarray, qd: np.ndarray, tau: np.ndarray,
                        correction_terms[3])
     variance = joint_torque_variance(qd, torque_variance, stiction, stribeck_velocity, memory,
                                      stuck)
-    forces, delta, force, p = dynamics_kalman(mass, g, unfiltered, dt, variance,
-                                              velocity_variance, q_f, delta, force, p)
+    if transient > 0.0:
+        extra = torque_transient_variance(tau, qd, mass, dt, transient, transient_time,
+                                          transient_state)
+        for s in range(count):
+            for i in range(n):
+                variance[s, i] += extra[s]
+    forces, delta, force, p, jumped = dynamics_kalman(
+        mass, g, unfiltered, dt, variance, velocity_variance, q_f, delta, force, p,
+        jump_threshold, jump_variance)
     wrench = np.zeros((count, 6))
     for s in range(count):
         for j in range(m):
             wrench[s, indices[j]] = forces[s, j]
-    return wrench, singular, delta, force, p, last_raw
+    return wrench, singular, delta, force, p, last_raw, jumped

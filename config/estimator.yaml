@@ -65,6 +65,7 @@ ssarm_estimator:
     # --- drift control ----------------------------------------------------------------------
     tare_duration: 0.1           # s averaged by the start-up tare and by ~/tare
     calibration: manual          # off | startup | manual (learn while `calibrating` is true)
+    #                              | online (refine in use: docs/calibration.md)
     calibration_duration: 0.0    # s of start-up free motion fitted when calibration: startup
     calibration_terms: [offset, gravity, inertia, viscous, coulomb, stribeck]
     calibration_ridge: 0.0001
@@ -76,6 +77,12 @@ ssarm_estimator:
     calibrating: false           # set true while the tool is free: ros2 param set ... true
     calibration_file: ''         # loaded at start if it exists; ~/save_calibration writes it
     #                              (ssarm_calibrate writes such files too: docs/calibration.md)
+    # calibration: online (after the start-up fit of calibration_duration s, if > 0): the
+    # window of stamp time fitted, the refit period, and how long before / after a detected
+    # contact a sample's equations are used only in the null space of J^T.
+    online_calibration_window: 20.0
+    online_calibration_period: 1.0
+    online_calibration_guard: 0.2
     max_gap: 0.1                 # s: a larger stamp step restarts the filters
 
     # --- contact (~/contact, ~/external_joint_torques; docs/ros.md) -------------------------

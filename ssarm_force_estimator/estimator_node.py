@@ -78,7 +78,12 @@ DESCRIPTIONS = {
     'transient_time': 'time constant of the decaying hold of that transient, s',
     'singular_threshold': 'smallest singular value of J^T below which the solution is damped, m',
     'tare_duration': 'seconds averaged by the start-up tare and by ~/tare (0 = one sample)',
-    'calibration': 'off | startup (fit while the start-up window lasts) | manual (calibrating)',
+    'calibration': 'off | startup (fit while the start-up window lasts) | manual (calibrating) '
+                   '| online (refined in use, docs/calibration.md)',
+    'online_calibration_window': 'calibration: online: the window of stamp time fitted, s',
+    'online_calibration_period': 'calibration: online: refit period, s of stamp time',
+    'online_calibration_guard': 'calibration: online: samples this close to a contact are used '
+                                'in the null space of J^T only, s',
     'calibration_duration': 'length of the start-up free-motion fit, s',
     'calibration_terms': 'offset, gravity, inertia, viscous, coulomb, stribeck',
     'calibration_ridge': 'relative ridge of the calibration fit',
@@ -294,8 +299,8 @@ class EstimatorNode(Node):
                 estimator.calibrating = self.estimator.calibrating
                 old = self.estimator
                 if model is self.model and old.calibrated and old.p == estimator.p \
-                        and config.calibration == 'manual':
-                    # Keep what free-motion calibration learned across a re-tuning.
+                        and config.calibration in ('manual', 'online'):
+                    # Keep what free-motion (or online) calibration learned across a re-tuning.
                     estimator.theta = old.theta.copy()
                     estimator.calibrated = True
                     estimator.r_tare = None if old.r_tare is None else old.r_tare.copy()

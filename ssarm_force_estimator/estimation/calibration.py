@@ -50,6 +50,13 @@ PRIOR_WEIGHTS = 10.0 ** np.arange(0.0, 9.0)   # candidate prior weights (1 = whi
 CHECK_CONFIGURATIONS = 64   # configurations at which the calibrated M(q) is checked
 MIN_PRIOR_SPEED = 0.1       # rad/s: speed scale of the viscous prior at least
 EXCITED = 0.5               # a parameter is "excited" when the data set over half its value
+# The fit's equations are triangular-window averages of FIT_WINDOW s of (low-passed) samples:
+# the residual and the inertia columns carry the velocity noise differentiated (M (n_k -
+# n_{k-1}) / dt), and fitting on it biases the inertia scales (errors in variables: a smaller
+# M makes the noise smaller). The window (a ~10 Hz low-pass, above any free motion's band) takes
+# most of that noise out of both sides; the average of valid equations is a valid equation.
+FIT_WINDOW = 0.04
+HEAD_SAMPLES = 16   # the window's length in samples: from the median step of the first ones
 # Candidate friction shape velocities (rad/s) of the coulomb / stribeck columns; the fit keeps
 # the pair (v_c, v_s >= v_c) whose cross-validated residual is least (calibration_friction_
 # velocities; the configured pair always competes).
@@ -353,24 +360,108 @@ class CalibrationFit:
         self.blocks: list[_Block] = []
         self.block_samples = BLOCK_SAMPLES
         self.count = 0
+        self._window: np.ndarray | None = None      # the averaging weights (add with dt)
+        self._pending: list[np.ndarray] | None = None   # the partial window: [y, r, weight]
+        self._position = 0                            # samples of the partial window
+        self._head: list[tuple] = []                  # the first samples, before the length
+        # Hook (online calibration): the blocks whose h-block cross-validated error chooses
+        # the prior weight and the friction shape (None: `blocks`); the solve uses `blocks`.
+        self.score_blocks: list[_Block] | None = None
 
     def _new_block(self, size: int | None = None) -> _Block:
         n, p = self.n, self.size + self.extra if size is None else size
         return _Block(np.zeros((n, p, p)), np.zeros((n, p)), np.zeros(n))
 
     def add(self, regressor: np.ndarray, target: np.ndarray,
-            shapes: np.ndarray | None = None) -> None:
+            shapes: np.ndarray | None = None, dt: np.ndarray | None = None) -> None:
         """Add N consecutive samples: regressor (N, n, p), target (N, n).
 
         With candidate friction shapes (`extra` > 0), `shapes` (N, n, extra) are their
-        (low-passed) columns, `Regressor.shapes`.
+        (low-passed) columns, `Regressor.shapes`. With the steps `dt` (N,) the samples are
+        averaged over windows of FIT_WINDOW s first (a window may span calls); without, every
+        sample is an equation.
         """
         count = regressor.shape[0]
         self.count += count
-        if self.size == 0:
+        if self.size == 0 or count == 0:
             return
         if self.extra:
             regressor = np.concatenate([regressor, shapes], axis=-1)
+        if dt is None:
+            self._add_equations(regressor, target, np.ones(count, dtype=np.int64))
+            return
+        if self._window is None:   # its length: from the median step of the first samples
+            self._head.append((regressor, target, np.asarray(dt, dtype=float)))
+            if sum(part[0].shape[0] for part in self._head) < HEAD_SAMPLES:
+                self._head[-1] = tuple(np.array(x) for x in self._head[-1])   # kept: a copy
+                return
+            self._start_windows()
+            return
+        self._add_windowed(regressor, target)
+
+    def _start_windows(self) -> None:
+        """Set the window's length from the buffered first samples; add them."""
+        head, self._head = self._head, []
+        steps = np.concatenate([part[2] for part in head])[1:HEAD_SAMPLES]   # [0]: no step
+        steps = steps[steps > 0.0]
+        step = float(np.median(steps)) if steps.size else FIT_WINDOW
+        length = max(round(FIT_WINDOW / step), 1)
+        # Triangular weights, summing to one: a smooth low-pass (sinc^2).
+        w = 1.0 - np.abs(np.arange(length) + 0.5 - 0.5 * length) / (0.5 * length)
+        self._window = w / w.sum()
+        for regressor, target, _ in head:
+            self._add_windowed(regressor, target)
+
+    def _add_windowed(self, regressor: np.ndarray, target: np.ndarray) -> None:
+        """Add samples as window averages (a window may span calls)."""
+        count = regressor.shape[0]
+        window = self._window
+        length = window.size
+        for k in range(0, count, 4096):   # bounded memory
+            y = regressor[k:k + 4096]
+            r = target[k:k + 4096]
+            position = (self._position + np.arange(y.shape[0])) % length
+            group = (self._position + np.arange(y.shape[0])) // length
+            w = window[position]
+            starts = np.flatnonzero(np.r_[True, np.diff(group) > 0])
+            sums_y = np.add.reduceat(y * w[:, None, None], starts, axis=0)
+            sums_r = np.add.reduceat(r * w[:, None], starts, axis=0)
+            sums_w = np.add.reduceat(w, starts)
+            sizes = np.diff(np.r_[starts, y.shape[0]])
+            if self._pending is not None:
+                sums_y[0] += self._pending[0]
+                sums_r[0] += self._pending[1]
+                sums_w[0] += self._pending[2]
+                sizes[0] += self._pending[3]
+            end = (self._position + y.shape[0]) % length
+            complete = len(starts) if end == 0 else len(starts) - 1
+            self._pending = (None if end == 0 else
+                             [sums_y[-1], sums_r[-1], sums_w[-1], int(sizes[-1])])
+            self._position = end
+            if complete:
+                self._add_windows(sums_y[:complete], sums_r[:complete], sums_w[:complete],
+                                  sizes[:complete])
+
+    def _add_windows(self, sums_y: np.ndarray, sums_r: np.ndarray, sums_w: np.ndarray,
+                     sizes: np.ndarray) -> None:
+        """Add window averages as equations, each weighted as the `sizes` samples it averages."""
+        scale = np.sqrt(sizes) / sums_w
+        self._add_equations(sums_y * scale[:, None, None], sums_r * scale[:, None], sizes)
+
+    def _flush(self) -> None:
+        """Add the partial window (before a solve)."""
+        if self._head:
+            self._start_windows()
+        if self._pending is not None and self._pending[2] > 0.0:
+            y, r, w, size = self._pending
+            self._add_windows(y[None], r[None], np.array([w]), np.array([size]))
+        self._pending = None
+        self._position = 0
+
+    def _add_equations(self, regressor: np.ndarray, target: np.ndarray, sizes: np.ndarray
+                       ) -> None:
+        """Add equations (E, n, p + extra), (E, n) standing for `sizes` (E,) samples each."""
+        count = regressor.shape[0]
         k = 0
         while k < count:
             if not self.blocks or self.blocks[-1].count >= self.block_samples:
@@ -381,7 +472,11 @@ class CalibrationFit:
                 if not self.blocks or self.blocks[-1].count >= self.block_samples:
                     self.blocks.append(self._new_block())
             block = self.blocks[-1]
-            take = min(count - k, self.block_samples - block.count)
+            # The equations that fill the block up to block_samples (at least one).
+            room = self.block_samples - block.count
+            filled = np.cumsum(sizes[k:])
+            take = max(int(np.searchsorted(filled, room, side='left')) + 1, 1)
+            take = min(take, count - k)
             y = regressor[k:k + take]
             r = target[k:k + take]
             for i in range(self.n):
@@ -389,7 +484,7 @@ class CalibrationFit:
                 block.normal[i] += yi.T @ yi
                 block.rhs[i] += yi.T @ r[:, i]
             block.square += np.einsum('ki,ki->i', r, r)
-            block.count += take
+            block.count += int(filled[take - 1])
             k += take
 
     # --- solving ----------------------------------------------------------------------------
@@ -431,7 +526,7 @@ class CalibrationFit:
         pairs = self.regressor.friction_pairs
         errors = {}
         for k in range(len(pairs)):
-            blocks = [self._project(b, k) for b in self.blocks]
+            blocks = [self._project(b, k) for b in self.score_blocks or self.blocks]
             scales, weights = self._prior(self._totals(blocks))
             _, error = self._cross_validated(blocks, weights, scales)
             errors[pairs[k]] = error
@@ -447,6 +542,7 @@ class CalibrationFit:
         reg = self.regressor
         self.selected = ((reg.coulomb_velocity, reg.stribeck_velocity) if reg is not None
                          else None)
+        self._flush()
         if self.size == 0 or self.count == 0 or not self.blocks:
             self.report = None
             return np.zeros(self.size)
@@ -455,15 +551,18 @@ class CalibrationFit:
             k, errors = self._select_friction()
             blocks = [self._project(b, k) for b in self.blocks]
             self.selected = reg.friction_pairs[k]
+        score = self.score_blocks
+        if score and self.extra:
+            score = [self._project(b, k) for b in score]
         total = self._totals(blocks)
         scales, weights = self._prior(total)
         nominal_var = 1.0 / weights
         lower, upper = reg.bounds()
-        theta, lam = self._fit(weights, scales, lower, upper, blocks)
+        theta, lam = self._fit(weights, scales, lower, upper, blocks, score)
         after = self._residual_var(total, theta)
         # Second pass: weight each joint by what the fitted model leaves unexplained on it.
         weights = 1.0 / np.maximum(after, 1e-4 * nominal_var + 1e-12)
-        theta, lam = self._fit(weights, scales, lower, upper, blocks)
+        theta, lam = self._fit(weights, scales, lower, upper, blocks, score)
         theta, refused, min_eig = self._check(theta, weights, scales, lower, upper, lam, blocks)
         self.report = self._report(total, theta, weights, scales, lam, lower, upper, refused,
                                    min_eig)
@@ -496,9 +595,13 @@ class CalibrationFit:
         return lam, error
 
     def _fit(self, weights: np.ndarray, scales: np.ndarray, lower: np.ndarray,
-             upper: np.ndarray, blocks: list[_Block]) -> tuple[np.ndarray, float]:
-        """Return (theta, prior weight): cross-validated weight, then the bounded solve."""
-        lam, _ = self._cross_validated(blocks, weights, scales)
+             upper: np.ndarray, blocks: list[_Block], score: list[_Block] | None = None
+             ) -> tuple[np.ndarray, float]:
+        """Return (theta, prior weight): cross-validated weight, then the bounded solve.
+
+        The weight is chosen on `score` if given (else `blocks`), the solve is on `blocks`.
+        """
+        lam, _ = self._cross_validated(score or blocks, weights, scales)
         if not np.isfinite(lam):
             return np.zeros(self.size), lam
         a, g, _ = self._scaled(self._totals(blocks), weights, scales)

@@ -79,6 +79,11 @@ class Estimator:
         self.calibrating = config.calibrating
         self._load_saved()
         self.reset()
+        self.online = None   # calibration: online (estimation/online_calibration.py)
+        if config.calibration == 'online' and self.p:
+            from ssarm_force_estimator.estimation.online_calibration import OnlineCalibration
+
+            self.online = OnlineCalibration(self)
 
     def _load_saved(self) -> None:
         """Start from a saved calibration (config.calibration_theta), checked; else ValueError."""
@@ -121,7 +126,7 @@ class Estimator:
             self.theta = np.zeros(self.p)
             self.calibrated = False
             self.r_tare: np.ndarray | None = None
-        keep = self.calibrated and self.config.calibration == 'manual'
+        keep = self.calibrated and self.config.calibration in ('manual', 'online')
         if not keep:
             self.r_tare = None
         self._last_stamp: float | None = None
@@ -132,7 +137,8 @@ class Estimator:
         self._last_rotation = np.eye(3)
         self._last_in_window = ''
         durations = [self.config.tare_duration]
-        startup_fit = self.config.calibration == 'startup' and self.config.calibration_duration > 0
+        startup_fit = (self.config.calibration in ('startup', 'online')
+                       and self.config.calibration_duration > 0)
         if startup_fit:
             durations.append(self.config.calibration_duration)
         if keep:   # a fitted model and its tare survive a restart: no start-up tare
@@ -209,10 +215,13 @@ class Estimator:
             cov = rotate @ cov @ rotate.T
         # Invalid while calibrating or taring (the window's flag) and near a singularity.
         valid = not (self._last_in_window or self._last_singular)
-        return Estimate(stamp=stamp, wrench=wrench, valid=valid, covariance=cov,
-                        joint_torque=self._last_raw - self.r_tare,
-                        estimated=self.estimated.copy(), frame=self.config.frame,
-                        flags=tuple(flags))
+        estimate = Estimate(stamp=stamp, wrench=wrench, valid=valid, covariance=cov,
+                            joint_torque=self._last_raw - self.r_tare,
+                            estimated=self.estimated.copy(), frame=self.config.frame,
+                            flags=tuple(flags))
+        if self.online is not None:   # learns from it; may switch the model for the next
+            self.online.add(estimate, q[0], qd[0], self._last_raw)
+        return estimate
 
     def update_batch(self, stamps: np.ndarray, q: np.ndarray, qd: np.ndarray,
                      effort: np.ndarray, joint_torques: np.ndarray | None = None
@@ -229,6 +238,8 @@ class Estimator:
         q, qd, effort = (np.asarray(v, dtype=float) for v in (q, qd, effort))
         count = stamps.shape[0]
         ok = self._check(stamps, q, qd, effort)
+        if self.online is not None:   # the model may switch at any sample: one at a time
+            return self._update_rows(stamps, q, qd, effort, ok, joint_torques)
         out = np.empty((count, 6))
         # Break the data into runs of good rows with increasing stamps and no gaps.
         good = np.flatnonzero(ok)
@@ -264,6 +275,23 @@ class Estimator:
             finally:
                 self._torques_out = None
             i = j
+        return out
+
+    def _update_rows(self, stamps: np.ndarray, q: np.ndarray, qd: np.ndarray,
+                     effort: np.ndarray, ok: np.ndarray, joint_torques: np.ndarray | None
+                     ) -> np.ndarray:
+        """update_batch as a loop of `update` (rows it rejects keep the previous output)."""
+        out = np.empty((stamps.shape[0], 6))
+        for i in range(stamps.shape[0]):
+            if ok[i] and (self._last_stamp is None or stamps[i] != self._last_stamp):
+                estimate = self.update(stamps[i], q[i], qd[i], effort[i])
+                out[i] = estimate.wrench
+                if joint_torques is not None:
+                    joint_torques[i] = estimate.joint_torque
+                continue
+            out[i] = self._last_wrench
+            if joint_torques is not None:
+                joint_torques[i] = 0.0 if self._last_raw is None else self._last_raw - self.r_tare
         return out
 
     # --- time line --------------------------------------------------------------------------
@@ -444,7 +472,7 @@ class Estimator:
         shapes = sig.shapes[start:stop] if sig.shapes is not None else None
         if shapes is not None:
             self._sum_s += shapes.sum(axis=0)
-        self.fit.add(y, -r, shapes)
+        self.fit.add(y, -r, shapes, sig.dt[start:stop])   # averaged over FIT_WINDOW
 
     def _first_estimate(self, g0: np.ndarray, rho0: np.ndarray
                         ) -> tuple[np.ndarray, np.ndarray]:

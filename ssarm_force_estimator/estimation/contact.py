@@ -30,10 +30,12 @@ Sequential test (`cusum`, docs/ros.md): the thresholds above act on the low-pass
 whose filter delays a step by 8 ms and spreads it over ~15. Beside them, a two-sided CUSUM
 (Page 1954; Basseville & Nikiforov 1993) per joint runs on the residual with its low-pass
 undone (the exact inverse of the estimator's sections) and whitened by the noise model: the
-residual's noise is the white torque noise w (r_v + disturbance_variance) plus the velocity
-noise through the residual's derivative, ~m_i (n_k - n_{k-1}) / dt (velocity_variance, m_i the
-joint's largest inertia), an MA(1) process whose innovations are white. Its whitening filter
-is a first-order low-pass with the MA pole theta_i, and L_theta[r] / sigma_w has unit variance.
+residual's noise is the white torque noise w (the estimator's torque variance, r_v +
+disturbance_variance or what its calibration learned) plus the velocity noise through the
+residual's derivative, sum_j M_ij (n_j,k - n_j,k-1) / dt (the velocity variance; |M_ij| bounded
+by its largest value over the joint range), an MA(1) process whose innovations are white. Its
+whitening filter is a first-order low-pass with the MA pole theta_i, and L_theta[r] / sigma_w
+has unit variance.
 The stiction and inertia bounds pass through the same low-pass and are subtracted (a dead zone).
 The drift is half the joint threshold (the step the test is designed for), the decision height
 the one whose mean run length (Siegmund's approximation) puts the 2n one-sided tests' false
@@ -85,11 +87,15 @@ def stiction_band(estimator: object) -> np.ndarray:
     return np.sqrt(3.0 * np.asarray(variance, dtype=float))   # uniform in +- band: band^2 / 3
 
 
+def inertia_coupling(estimator: object) -> np.ndarray:
+    """The largest |M_ij(q)| (n, n), kg m^2, over configurations within the joint limits."""
+    model = estimator.model  # type: ignore[attr-defined]
+    return np.abs(model.mass_matrix(check_configurations(model))).max(axis=0)
+
+
 def inertia_bound(estimator: object) -> np.ndarray:
     """The largest diagonal of M(q) (n,), kg m^2, over configurations within the joint limits."""
-    model = estimator.model  # type: ignore[attr-defined]
-    mass = model.mass_matrix(check_configurations(model))
-    return np.einsum('kii->ki', mass).max(axis=0)
+    return np.diagonal(inertia_coupling(estimator)).copy()
 
 
 def velocity_noise_std(config: EstimatorConfig, n: int) -> np.ndarray:
@@ -137,7 +143,8 @@ class ContactDetector:
                  cutoff: float = 40.0, filter_order: int = 2, max_gap: float = 0.1,
                  cusum: bool = False, noise_std: Sequence[float] | None = None,
                  velocity_noise: Sequence[float] | None = None,
-                 false_alarm_period: float = 3600.0) -> None:
+                 false_alarm_period: float = 3600.0,
+                 coupling: Sequence[Sequence[float]] | None = None) -> None:
         torques = [float(v) for v in torque_thresholds]
         n = len(torques)
         if not (math.isfinite(force_threshold) and force_threshold > 0.0):
@@ -189,9 +196,16 @@ class ContactDetector:
             vel = [0.0] * n if velocity_noise is None else [float(v) for v in velocity_noise]
             if len(vel) != n or not all(math.isfinite(v) and v >= 0.0 for v in vel):
                 raise ValueError(f'velocity noise must be {n} stds >= 0 (rad/s), got {vel}')
+            # Joint j's velocity noise reaches joint i's residual as M_ij (n_k - n_{k-1}) / dt:
+            # std c_i = sqrt(sum_j M_ij^2 var_j) / dt, M_ij bounded by `coupling` (default
+            # the diagonal bound `inertia` alone).
+            bound = np.diag(mass) if coupling is None else np.abs(np.asarray(coupling, float))
+            if bound.shape != (n, n) or not np.all(np.isfinite(bound)):
+                raise ValueError(f'coupling must be {n} x {n} finite values (kg m^2)')
+            velocity_term = np.sqrt(bound ** 2 @ np.square(vel)) / NOMINAL_DT
             # Joint i: increments (L_theta[r] -/+ L_theta[bound]) / sigma - drift, height h_i.
-            self._theta = tuple(whitening_pole(sg, m * v / NOMINAL_DT)
-                                for sg, m, v in zip(sigma, mass, vel, strict=True))
+            self._theta = tuple(whitening_pole(sg, float(c))
+                                for sg, c in zip(sigma, velocity_term, strict=True))
             self._inv_sigma = tuple(1.0 / sg for sg in sigma)
             self._drift = tuple(0.5 * tau / sg for tau, sg in zip(torques, sigma, strict=True))
             tests = 2.0 * n * self.false_alarm_period / NOMINAL_DT   # ARL0 of one test, samples
@@ -206,29 +220,47 @@ class ContactDetector:
     def from_config(cls, config: EstimatorConfig, n: int,
                     stiction: Sequence[float] | None = None,
                     inertia: Sequence[float] | None = None,
-                    stribeck_velocity: float | None = None) -> ContactDetector:
-        """Build the detector of an estimator config (ValueError with the reason if bad)."""
+                    stribeck_velocity: float | None = None,
+                    noise_std: Sequence[float] | None = None,
+                    velocity_noise: Sequence[float] | None = None,
+                    coupling: Sequence[Sequence[float]] | None = None) -> ContactDetector:
+        """Build the detector of an estimator config (ValueError with the reason if bad).
+
+        noise_std, velocity_noise: the white torque and velocity noise stds of the sequential
+        test (default: the config's r_v + disturbance_variance and velocity_variance).
+        """
         return cls(config.contact_force_threshold, torque_thresholds(config, n),
                    config.contact_release, config.contact_min_duration, stiction,
                    stribeck_velocity or config.stribeck_velocity, inertia,
                    config.contact_inertia_error, config.cutoff, config.filter_order,
                    config.max_gap, config.contact_cusum,
-                   residual_noise_std(config, n, filtered=False),
-                   velocity_noise_std(config, n), config.contact_false_alarm_period)
+                   residual_noise_std(config, n, filtered=False) if noise_std is None
+                   else noise_std,
+                   velocity_noise_std(config, n) if velocity_noise is None else velocity_noise,
+                   config.contact_false_alarm_period, coupling)
 
     @classmethod
     def for_estimator(cls, config: EstimatorConfig, estimator: object) -> ContactDetector:
         """The detector of `config` for an estimator: its stiction band and inertia bound.
 
         The Stribeck velocity is the one of the estimator's friction model (its calibration's
-        regressor, which may have chosen it), else the config's.
+        regressor, which may have chosen it), else the config's; the noise levels of the
+        sequential test are the estimator's own (the kalman's `torque_variance` and
+        `velocity_variance`, which a free-motion calibration may have learned), else the
+        config's.
         """
-        inertia = (inertia_bound(estimator)
-                   if config.contact_inertia_error > 0.0 or config.contact_cusum else None)
+        coupling = (inertia_coupling(estimator)
+                    if config.contact_inertia_error > 0.0 or config.contact_cusum else None)
+        inertia = None if coupling is None else np.diagonal(coupling).copy()
         regressor = getattr(estimator, 'regressor', None)
+        torque_variance = getattr(estimator, 'torque_variance', None)
+        velocity_variance = getattr(estimator, 'velocity_variance', None)
         return cls.from_config(config, estimator.n,  # type: ignore[attr-defined]
                                stiction_band(estimator), inertia,
-                               getattr(regressor, 'stribeck_velocity', None))
+                               getattr(regressor, 'stribeck_velocity', None),
+                               None if torque_variance is None else np.sqrt(torque_variance),
+                               None if velocity_variance is None
+                               else np.sqrt(velocity_variance), coupling)
 
     def reset(self) -> None:
         """Forget the state: no contact, the acceleration filter restarts."""
@@ -253,6 +285,14 @@ class ContactDetector:
         self._bz = [0.0] * n
         self._gp = [0.0] * n
         self._gm = [0.0] * n
+
+    def restart(self) -> None:
+        """Start the sequential test again from the next sample: the residual jumped.
+
+        A new model (e.g. an online refit) makes the residual jump, which the inverse filter
+        would read as a spike. The contact state and the threshold path's filters are kept.
+        """
+        self._c_stamp = None
 
     def _motion(self, stamp: float, qd: Sequence[float]) -> float:
         """Advance the filters on qd; return sqrt(sum_j m_j a_j^2) (0 without the term).

@@ -319,6 +319,11 @@ def test_the_cusum_restarts_on_a_gap_and_its_bound_covers_a_stuck_joint() -> Non
     assert not detector.update_batch(1.0 + stamps, np.zeros(400), jump).any()
     assert _sequential().update_batch(np.r_[stamps, 0.4 + stamps], np.zeros(800),
                                       np.vstack([np.zeros((400, 2)), jump])).any()
+    # A new model (online refit) makes the residual jump without a gap: restart() at it.
+    refit = _sequential()
+    assert not refit.update_batch(stamps, np.zeros(400), np.zeros((400, 2))).any()
+    refit.restart()
+    assert not refit.update_batch(0.4 + stamps, np.zeros(400), jump).any()
     # 0.9 N m on a stuck joint whose band is 1 N m: friction, not contact ...
     stuck = np.tile([0.9, 0.0], (400, 1))
     torque = _filtered(np.vstack([np.zeros((100, 2)), stuck[100:]]))
@@ -355,3 +360,21 @@ def test_the_sequential_test_checks_its_arguments() -> None:
     assert not off.cusum
     on = ContactDetector.from_config(EstimatorConfig(), 4)
     assert on.cusum and len(on.heights) == 4
+    with pytest.raises(ValueError, match='coupling must be 2 x 2'):
+        _sequential(coupling=[[1.0, 0.0]])
+
+
+def test_the_cusum_uses_the_estimators_noise_and_inertia_coupling(nominal) -> None:
+    estimator = make_estimator(nominal, EstimatorConfig())
+    detector = ContactDetector.for_estimator(estimator.config, estimator)
+    # A lower torque noise (as a calibration may learn): a larger drift in its units.
+    estimator.torque_variance = estimator.torque_variance / 4.0
+    quieter = ContactDetector.for_estimator(estimator.config, estimator)
+    assert np.allclose(np.array(quieter._drift), 2.0 * np.array(detector._drift))
+    # The velocity noise reaches a joint through its whole row of M: a pole at least that of
+    # its own inertia alone; no velocity noise, nothing to whiten.
+    diagonal = ContactDetector.from_config(estimator.config, nominal.n,
+                                           inertia=inertia_bound(estimator))
+    assert all(a >= b for a, b in zip(detector._theta, diagonal._theta, strict=True))
+    estimator.velocity_variance = np.zeros(nominal.n)
+    assert not any(ContactDetector.for_estimator(estimator.config, estimator)._theta)

@@ -45,6 +45,12 @@ ROWS = [
     ('momentum observer + free-motion calibration', {'method': 'momentum_observer'}, True),
     ('TDE + SISE + free-motion calibration', {'method': 'sise'}, True),
     ('kalman + free-motion calibration', {'method': 'kalman'}, True),
+    ('kalman + calibration, no jump detection', {'method': 'kalman', 'jump_detection': False},
+     True),
+    ('kalman + calibration, no transient uncertainty', {'method': 'kalman',
+                                                        'transient_uncertainty': 0.0}, True),
+    ('kalman + calibration, neither (before 2d)', {'method': 'kalman', 'jump_detection': False,
+                                                   'transient_uncertainty': 0.0}, True),
 ]
 
 

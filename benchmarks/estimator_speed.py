@@ -59,8 +59,11 @@ def main() -> None:
     print(f'literal numpy Algorithm 1 (filter only, no model): {literal * 1e6:7.1f} us/sample')
     print(f'default method: {base.method}; goal <= 10 us/sample\n')
     print(f'{"method":18s} | {"core":>9s} | {"batch":>9s} | {"update":>9s} | batch samples/s')
-    for method in METHODS:
-        config = base.replace(method=method, calibration='off')
+    runs = [(method, base.replace(method=method, calibration='off')) for method in METHODS]
+    # the default without its jump detection and torque-transient term (docs/estimator.md 2d)
+    runs.append(('kalman, no 2d', base.replace(method='kalman', calibration='off',
+                                               jump_detection=False, transient_uncertainty=0.0)))
+    for method, config in runs:
         est = make_estimator(model, config)
         # core: the method step on precomputed signals
         est.reset()
@@ -69,6 +72,7 @@ def main() -> None:
         est.r_tare = sig.residual[0] + sig.correction[0]
         rho = sig.residual + sig.correction - est.r_tare
         est._qd_run = qd    # what _run hands the method (kalman's stiction uncertainty)
+        est._tau_run = effort   # (and its torque-transient term)
         start = time.perf_counter()
         est._forces(sig, rho, 0, len(t))  # the method step alone
         core = (time.perf_counter() - start) / len(t)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import bisect
+import contextlib
+import functools
 import itertools
 import math
 import os
@@ -41,6 +43,7 @@ from ssarm_force_estimator.node_description import PARAMETERS as DESCRIPTION_PAR
 from ssarm_force_estimator.node_description import TOPIC as DESCRIPTION_TOPIC
 from ssarm_force_estimator.node_description import RobotDescription
 from ssarm_force_estimator.node_runtime import run_node
+from ssarm_force_estimator.params_file import read_node_params
 
 DESCRIPTIONS = {
     'method': 'kalman | sise | momentum_observer | paper (docs/estimator.md)',
@@ -178,7 +181,11 @@ def _descriptor(name: str, value: Any) -> ParameterDescriptor:
 class EstimatorNode(Node):
     """Thin wrapper around the estimation core: parameters, mapping, QoS, health, tare."""
 
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(self, argv: list[str] | None = None, **kwargs: Any) -> None:
+        # The params files of the command line (`argv`, else sys.argv) and of `cli_args`: a
+        # refused calibration given by `--params-file FILE` names FILE.
+        self._params_files = (params_files(sys.argv if argv is None else argv)
+                              + params_files(kwargs.get('cli_args') or []))
         super().__init__(NODE_NAME, **kwargs)
         defaults = EstimatorConfig().to_dict()
         for key, value in defaults.items():
@@ -247,7 +254,11 @@ class EstimatorNode(Node):
 
     def _use_model(self, model: RobotModel, source: str) -> None:
         """Run on this arm from now on (ValueError if the parameters do not fit it)."""
-        estimator = make_estimator(model, self._calibrated_config(model))
+        config = self._calibrated_config(model)
+        try:
+            estimator = make_estimator(model, config)
+        except ValueError as exc:
+            raise self._calibration_error(model, config, exc) from None
         warm_up(model, self.config)   # compiled kernels ready before the first sample
         self._detector = self._contact_detector(self.config, estimator)
         self._torque_encoder = JointStateEncoder(tuple(model.joint_names))
@@ -480,6 +491,25 @@ class EstimatorNode(Node):
         self.get_logger().info(f'calibration loaded from {path}')
         return config
 
+    def _calibration_error(self, model: RobotModel, config: EstimatorConfig,
+                           exc: ValueError) -> ValueError:
+        """The error of a refused saved calibration, naming the params file that gave it."""
+        if not config.calibration_theta or config is not self.config:
+            return exc   # no saved calibration, or calibration_file's (it names the file)
+        try:
+            make_estimator(model, config.replace(calibration_theta=(), calibration_tare=()))
+        except ValueError:
+            return exc   # not the calibration's fault
+        sources = []
+        for path in self._params_files:
+            with contextlib.suppress(ValueError):
+                if 'calibration_theta' in read_node_params(path, NODE_NAME):
+                    sources.append(path)
+        reason = ' '.join(str(exc).split())
+        if sources:   # the last file that sets it is the one in effect
+            return ValueError(f'calibration file {sources[-1]}: {reason}')
+        return ValueError(f'calibration parameters (calibration_theta, ...): {reason}')
+
     def _on_save_calibration(self, request: Trigger.Request, response: Trigger.Response
                              ) -> Trigger.Response:
         """Write what the estimator learned (model correction, tare, noise) to calibration_file."""
@@ -519,9 +549,22 @@ class EstimatorNode(Node):
         return response
 
 
+def params_files(argv: list[str]) -> list[str]:
+    """Return the `--params-file FILE` paths of the `--ros-args` sections of argv, in order."""
+    files, ros = [], False
+    for k, arg in enumerate(argv):
+        if arg == '--ros-args':
+            ros = True
+        elif arg == '--':
+            ros = False
+        elif ros and arg == '--params-file' and k + 1 < len(argv):
+            files.append(argv[k + 1])
+    return files
+
+
 def main(args: list[str] | None = None) -> int:
     """Run the node (argv-like `args`; `--executor single` before --ros-args: rclpy's default)."""
-    return run_node(EstimatorNode, NODE_NAME, args)
+    return run_node(functools.partial(EstimatorNode, argv=args), NODE_NAME, args)
 
 
 if __name__ == '__main__':

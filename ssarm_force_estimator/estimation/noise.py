@@ -16,8 +16,9 @@ what the wrench random walk and the tare absorb. For a white w, var(Delta w) = 2
   var(u_i) = 2 W_i + 6 sum_j D_ij^2 s_j,
 and W_i = (var(u_i) - 6 sum_j D_ij^2 s_j) / 2 given s. A non-white (servo-correlated) w has a
 smaller var(Delta w) than 2 var(w): its white part is smaller, which is what is estimated; it
-is floored at DISTURBANCE_FLOOR of var(u) / 2, and the filter gets the mean over the joints
-(disturbance_variance()).
+is floored at DISTURBANCE_FLOOR of the smallest var(u) / 2. The filter gets one level for all
+joints: the joints' estimates weighted by their precision (1 / var(u_i)^2; where the velocity
+noise's share dominates var(u_i) the difference says little), disturbance_variance().
 """
 
 from __future__ import annotations
@@ -74,10 +75,14 @@ class NoiseStatistics:
             return None
         variance = self.lag0 / self.count
         noise = 6.0 * (self.gain / self.count) @ np.asarray(velocity_variance, dtype=float)
-        floor = DISTURBANCE_FLOOR * 0.5 * variance + 1e-12
-        white = np.maximum(0.5 * (variance - noise), floor)
-        # One level for every joint, the mean: per joint, what is left of the model error on a
-        # poorly modelled joint is not white and makes its own level unreliable (measured on
-        # three arms, docs/calibration.md: per joint 6.05 / 2.87 / 2.16 %, the mean 4.98 /
-        # 2.97 / 2.16 %, the fixed default 5.31 / 4.00 / 3.22 %).
-        return np.full(self.n, float(np.mean(white)))
+        white = 0.5 * (variance - noise)
+        # One level for every joint, each joint's estimate weighted by its precision: W_i is a
+        # difference of var(u_i) and the velocity noise's share, whose errors grow with
+        # var(u_i) (the sampling error and that of s), so the weights are 1 / var(u_i)^2. A
+        # joint whose var(u) is mostly velocity noise (heavy links: D = M / dt is large) hardly
+        # counts; the plain mean of floored levels was set by those joints' floors (on the
+        # Franka Panda's placeholder inertias 10x the white torque, docs/calibration.md).
+        weights = 1.0 / np.maximum(variance, 1e-300) ** 2
+        level = float(weights @ white / weights.sum())
+        floor = DISTURBANCE_FLOOR * 0.5 * float(np.min(variance)) + 1e-12
+        return np.full(self.n, max(level, floor))

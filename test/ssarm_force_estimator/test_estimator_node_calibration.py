@@ -91,3 +91,46 @@ def test_a_foreign_calibration_file_is_refused_at_start(ros_context, tmp_path):
     with pytest.raises(ValueError, match=f'calibration file {path}: .*joint_9'):
         EstimatorNode(context=ros_context, parameter_overrides=[
             URDF, Parameter('calibration_file', value=str(path))])
+
+
+def test_a_foreign_calibration_params_file_is_refused_naming_the_file(ros_context, tmp_path):
+    path = tmp_path / 'calibration.yaml'
+    node = EstimatorNode(context=ros_context, parameter_overrides=[
+        URDF, Parameter('calibration_file', value=str(path))])
+    try:
+        node.estimator.set_calibrating(True)
+        node.estimator.update_batch(*samples(4.0, 10.0, False, 3))
+        node.estimator.set_calibrating(False)
+        assert save(node).success
+    finally:
+        node.destroy_node()
+    # The file as it is loads by --params-file.
+    node = EstimatorNode(context=ros_context, parameter_overrides=[URDF],
+                         cli_args=['--ros-args', '--params-file', str(path)])
+    try:
+        assert node.estimator.calibrated
+    finally:
+        node.destroy_node()
+    # Another URDF's fingerprint (a foreign file): refused in one line that names the file.
+    foreign = tmp_path / 'foreign.yaml'
+    params = yaml.safe_load(path.read_text())
+    params['ssarm_estimator']['ros__parameters']['calibration_model'] = '0' * 64
+    foreign.write_text(yaml.safe_dump(params))
+    with pytest.raises(ValueError, match=f'calibration file {foreign}: .*another URDF') as info:
+        EstimatorNode(context=ros_context, parameter_overrides=[URDF],
+                      cli_args=['--ros-args', '--params-file', str(foreign)])
+    assert '\n' not in str(info.value)
+    # The same from the command line of the node's main (argv).
+    with pytest.raises(ValueError, match=f'calibration file {foreign}: '):
+        EstimatorNode(argv=['ssarm_estimator', '--ros-args', '--params-file', str(foreign)],
+                      context=ros_context, parameter_overrides=[
+                          URDF, *(Parameter(k, value=v) for k, v in
+                                  params['ssarm_estimator']['ros__parameters'].items())])
+
+
+def test_params_files_of_the_command_line():
+    from ssarm_force_estimator.estimator_node import params_files
+
+    assert params_files(['x', '--params-file', 'no.yaml', '--ros-args', '-p', 'a:=1',
+                         '--params-file', 'a.yaml', '--', 'y', '--ros-args',
+                         '--params-file', 'b.yaml']) == ['a.yaml', 'b.yaml']

@@ -18,7 +18,8 @@ and W_i = (var(u_i) - 6 sum_j D_ij^2 s_j) / 2 given s. A non-white (servo-correl
 smaller var(Delta w) than 2 var(w): its white part is smaller, which is what is estimated; it
 is floored at DISTURBANCE_FLOOR of the smallest var(u) / 2. The filter gets one level for all
 joints: the joints' estimates weighted by their precision (1 / var(u_i)^2; where the velocity
-noise's share dominates var(u_i) the difference says little), disturbance_variance().
+noise's share dominates var(u_i) the difference says little), less twice its error (a level
+no joint resolves is the floor), disturbance_variance().
 """
 
 from __future__ import annotations
@@ -26,6 +27,9 @@ from __future__ import annotations
 import numpy as np
 
 DISTURBANCE_FLOOR = 1e-3   # the white torque's variance is at least this share of var(u) / 2
+SAMPLING_ERROR = 2.0       # std of a joint's var(u_i): this x var(u_i) / sqrt(samples)
+VARIANCE_ERROR = 6.0       # std of the velocity noise's share: this x the share / sqrt(samples)
+UNRESOLVED = 2.0           # the level: the joints' combined W less this many of its std
 
 
 class NoiseStatistics:
@@ -76,13 +80,19 @@ class NoiseStatistics:
         variance = self.lag0 / self.count
         noise = 6.0 * (self.gain / self.count) @ np.asarray(velocity_variance, dtype=float)
         white = 0.5 * (variance - noise)
-        # One level for every joint, each joint's estimate weighted by its precision: W_i is a
-        # difference of var(u_i) and the velocity noise's share, whose errors grow with
-        # var(u_i) (the sampling error and that of s), so the weights are 1 / var(u_i)^2. A
-        # joint whose var(u) is mostly velocity noise (heavy links: D = M / dt is large) hardly
-        # counts; the plain mean of floored levels was set by those joints' floors (on the
-        # Franka Panda's placeholder inertias 10x the white torque, docs/calibration.md).
-        weights = 1.0 / np.maximum(variance, 1e-300) ** 2
-        level = float(weights @ white / weights.sum())
+        # One level for every joint: the joints' W_i weighted by their precision. W_i is a
+        # difference of var(u_i) and the velocity noise's share; its error is the sampling
+        # error of var(u_i) (u a differenced white noise: about SAMPLING_ERROR var(u_i) /
+        # sqrt(N)) plus that of the share (s is a lag-2 covariance, 1/6 of the share:
+        # VARIANCE_ERROR share / sqrt(N)). A joint whose var(u) is mostly velocity noise (heavy
+        # links: D = M / dt is large) hardly counts; the plain mean of floored per-joint levels
+        # was set by those joints' floors (10x the white torque on the Franka Panda's
+        # placeholder inertias). The level is the combined estimate less UNRESOLVED of its
+        # error, a lower bound: where no joint resolves W it is the floor (a too large level
+        # costs accuracy, a small one hardly: docs/calibration.md).
+        error = (SAMPLING_ERROR * variance + VARIANCE_ERROR * np.maximum(noise, 0.0)
+                 + 1e-300) / np.sqrt(self.count)
+        weights = 1.0 / error ** 2   # (the precision: about 1 / var(u_i)^2)
+        level = float(weights @ white / weights.sum()) - UNRESOLVED / np.sqrt(weights.sum())
         floor = DISTURBANCE_FLOOR * 0.5 * float(np.min(variance)) + 1e-12
         return np.full(self.n, max(level, floor))

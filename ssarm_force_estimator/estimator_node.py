@@ -8,6 +8,7 @@ import functools
 import itertools
 import math
 import os
+from pathlib import Path
 import sys
 import time
 from typing import Any
@@ -22,6 +23,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Header
 from std_srvs.srv import Trigger
+import yaml
 
 from ssarm_force_estimator.cdr import (
     JointStateDecoder,
@@ -564,6 +566,14 @@ def params_files(argv: list[str]) -> list[str]:
 
 def main(args: list[str] | None = None) -> int:
     """Run the node (argv-like `args`; `--executor single` before --ros-args: rclpy's default)."""
+    for path in params_files(list(sys.argv if args is None else args)):
+        try:   # rcl's own parse error of a corrupt file is a traceback
+            yaml.safe_load(Path(path).read_text(encoding='utf-8'))
+        except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+            reason = ' '.join(str(getattr(exc, 'strerror', None) or exc).split())
+            print(f'{NODE_NAME}: cannot read params file {path}: {reason}', file=sys.stderr,
+                  flush=True)
+            return 2
     return run_node(functools.partial(EstimatorNode, argv=args), NODE_NAME, args)
 
 

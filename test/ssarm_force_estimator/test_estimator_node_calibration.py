@@ -134,3 +134,14 @@ def test_params_files_of_the_command_line():
     assert params_files(['x', '--params-file', 'no.yaml', '--ros-args', '-p', 'a:=1',
                          '--params-file', 'a.yaml', '--', 'y', '--ros-args',
                          '--params-file', 'b.yaml']) == ['a.yaml', 'b.yaml']
+
+
+def test_a_corrupt_params_file_is_refused_in_one_line(tmp_path, capsys):
+    from ssarm_force_estimator.estimator_node import main
+
+    corrupt = tmp_path / 'corrupt.yaml'
+    corrupt.write_text('ssarm_estimator:\n  ros__parameters:\n    calibration_theta: [1.0,\n')
+    for path in (corrupt, tmp_path / 'missing.yaml'):
+        assert main(['ssarm_estimator', '--ros-args', '--params-file', str(path)]) == 2
+        err = capsys.readouterr().err
+        assert f'cannot read params file {path}' in err and len(err.strip().splitlines()) == 1

@@ -30,6 +30,7 @@ ssarm_impedance:
     table:
       height: 0.0            # m, x_e of eq. 41 (also the position-only target with feedback none)
       stiffness: 5000.0      # N/m, k_e of eqs. 40-41; upper bound used by the gain check
+      damping: 50.0          # N s/m, d_e while the tool moves into it (contact model's fit)
 
     # --- motion -----------------------------------------------------------------------------
     tare:                      # re-zero the force estimate just above the table
@@ -40,6 +41,9 @@ ssarm_impedance:
       moving: false            # true: tare while descending at approach.search_speed (no stop;
       #                          joints with friction, docs/impedance.md); no contact is taken
       #                          for tare.duration after the request
+      sticking_ratio: 1.5      # estimate std at rest / its lowest in motion above which the
+      #                          tare is taken moving (friction holds joints; 0: tare.moving
+      #                          alone decides; needs the estimate's std, contact_model)
       service: /ssarm_estimator/tare  # std_srvs/Trigger; empty: no call
     move:
       velocity_scale: 0.25    # joint move to the start: fraction of the URDF velocity limits
@@ -77,6 +81,16 @@ ssarm_impedance:
       stiffness: 0.0    # N/m
       integral_gain: 0.0  # 1/s
       max_offset: 0.03  # m
+    # Feedback estimated: the force fed back is table.stiffness x the tool's depth (encoders)
+    # below a surface height identified online from the estimate while it is well determined
+    # (its std, ~/wrench_std, within std_ratio of the lowest since the approach); it holds while
+    # friction makes the estimate undetermined (docs/impedance.md, "Contact model").
+    contact_model:
+      enabled: true
+      time_constant: 2.0   # s, forgetting of the surface height average
+      std_ratio: 1.03      # an estimate with a larger std ratio does not update the surface
+      delay: 10            # samples the estimate lags behind the encoders (its filter)
+      std_topic: /ssarm_estimator/wrench_std  # WrenchStamped of the estimate's std ('' none)
     # Servo tracking error along the normal (encoders), high-passed, fed back into the command.
     tracking:
       gain: 0.5           # 0: off

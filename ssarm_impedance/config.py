@@ -21,6 +21,7 @@ from ssarm_impedance.admittance import (
     damping_ratio,
     validate_gains,
 )
+from ssarm_impedance.contact_model import ContactModelConfig
 from ssarm_impedance.ik import IkConfig
 
 FEEDBACK_SOURCES = ('estimated', 'ft_sensor', 'none')
@@ -67,6 +68,26 @@ PARAMS: dict[str, Param] = {
     'table.height': Param(0.0, 'nominal height x_e of the table surface in base_link [m]'),
     'table.stiffness': Param(5000.0, 'nominal (upper bound of the) contact stiffness k_e [N/m]',
                              bounds=(1.0, 1000000000.0)),
+    'table.damping': Param(0.0, 'nominal contact damping d_e while the tool moves into the '
+                           'surface [N s/m] (the contact model\'s identification; 0: none)',
+                           bounds=(0.0, 1000000.0)),
+    'contact_model.enabled': Param(False, 'with feedback estimated, feed back the force of a '
+                                   'contact model, table.stiffness times the depth of the tool '
+                                   '(encoders) below a surface height identified online from '
+                                   'the estimate while it is well determined (docs/impedance.md)'),
+    'contact_model.time_constant': Param(2.0, 'forgetting time of the identified surface '
+                                         'height (0: average every well-determined sample '
+                                         'since contact) [s]', bounds=(0.0, 1000.0)),
+    'contact_model.std_ratio': Param(1.03, 'an estimate whose standard deviation exceeds this '
+                                     'times the lowest one seen since the approach began (the '
+                                     'joints sliding) does not update the surface height',
+                                     bounds=(1.0, 1000.0)),
+    'contact_model.std_topic': Param('/ssarm_estimator/wrench_std', 'WrenchStamped of the '
+                                     'estimate\'s standard deviations (the estimator\'s '
+                                     '~/wrench_std); empty: none, every estimate is taken as '
+                                     'well determined', True),
+    'contact_model.delay': Param(10, 'lag of the force estimate behind the encoders that the '
+                                 'surface identification lines up [samples]', bounds=(0, 200)),
     'approach.height': Param(0.03, 'height above the table where the approach starts [m]'),
     'approach.speed': Param(0.02, 'descent speed while searching for contact [m/s]'),
     'approach.search_speed': Param(0.01, 'descent speed after the tare pause, until contact '
@@ -90,6 +111,11 @@ PARAMS: dict[str, Param] = {
                          'holds any friction torque, which a tare would keep as an offset once '
                          'it moves again); no contact is taken for tare.duration after the '
                          'request'),
+    'tare.sticking_ratio': Param(1.5, 'with the estimate\'s std reported (contact model): '
+                                 'take the tare moving when the std at rest after the move to '
+                                 'the start exceeds this times its lowest during the move '
+                                 '(joints held by friction); 0: never, tare.moving decides',
+                                 bounds=(0.0, 1000.0)),
     'tare.service': Param('/ssarm_estimator/tare', 'std_srvs/Trigger called at the pause '
                           '(the estimator\'s tare; empty: none)', True),
     'move.velocity_scale': Param(0.25, 'joint-space move to the start: fraction of the joint '
@@ -175,6 +201,12 @@ class ImpedanceConfig:
     wrench_wait_timeout: float = PARAMS['wrench_wait_timeout'].default
     table_height: float = PARAMS['table.height'].default
     table_stiffness: float = PARAMS['table.stiffness'].default
+    table_damping: float = PARAMS['table.damping'].default
+    contact_model_enabled: bool = PARAMS['contact_model.enabled'].default
+    contact_model_time_constant: float = PARAMS['contact_model.time_constant'].default
+    contact_model_std_ratio: float = PARAMS['contact_model.std_ratio'].default
+    contact_model_delay: int = PARAMS['contact_model.delay'].default
+    contact_model_std_topic: str = PARAMS['contact_model.std_topic'].default
     approach_height: float = PARAMS['approach.height'].default
     approach_speed: float = PARAMS['approach.speed'].default
     approach_search_speed: float = PARAMS['approach.search_speed'].default
@@ -185,6 +217,7 @@ class ImpedanceConfig:
     tare_settle_time: float = PARAMS['tare.settle_time'].default
     tare_duration: float = PARAMS['tare.duration'].default
     tare_moving: bool = PARAMS['tare.moving'].default
+    tare_sticking_ratio: float = PARAMS['tare.sticking_ratio'].default
     tare_service: str = PARAMS['tare.service'].default
     move_velocity_scale: float = PARAMS['move.velocity_scale'].default
     wipe_start: tuple[float, ...] = tuple(PARAMS['wipe.start'].default)
@@ -243,9 +276,27 @@ class ImpedanceConfig:
         return cls.from_params(merged)
 
     @property
+    def uses_contact_model(self) -> bool:
+        """True if the force law feeds back the contact model (feedback estimated only)."""
+        return self.feedback == 'estimated' and self.contact_model_enabled \
+            and self.mode == 'admittance'
+
+    def contact_model(self) -> ContactModelConfig:
+        """Return the contact model's settings."""
+        return ContactModelConfig(stiffness=self.table_stiffness, damping=self.table_damping,
+                                  time_constant=self.contact_model_time_constant,
+                                  std_ratio=self.contact_model_std_ratio,
+                                  delay=self.contact_model_delay)
+
+    @property
     def damping(self) -> float:
-        """The admittance damping for this feedback source [N s/m]."""
-        if self.feedback == 'estimated' and self.admittance_estimated_damping > 0.0:
+        """The admittance damping for this feedback source [N s/m].
+
+        With the contact model the force fed back is the encoders' (no noise): the damping of
+        a clean force, admittance.damping.
+        """
+        if self.feedback == 'estimated' and self.admittance_estimated_damping > 0.0 \
+                and not self.uses_contact_model:
             return self.admittance_estimated_damping
         return self.admittance_damping
 

@@ -25,6 +25,7 @@ import numpy as np
 from ssarm_force_estimator.model import RobotModel
 from ssarm_impedance.admittance import Admittance, TrackingFilter, paper_offset
 from ssarm_impedance.config import ImpedanceConfig, validate
+from ssarm_impedance.contact_model import ContactModel
 from ssarm_impedance.ik import PositionIK
 
 NORMAL = np.array([0.0, 0.0, 1.0])  # outward normal of the (horizontal) table in base_link
@@ -131,6 +132,9 @@ class ImpedanceController:
         self.ik = PositionIK(model, config.ik())
         self.admittance = Admittance(config.gains())
         self.tracking = TrackingFilter(config.tracking())
+        self.contact_model = ContactModel(config.contact_model())
+        self._force_std: float | None = None
+        self.fed_back_force: float | None = None   # the force the law used last cycle [N]
         self._q_measured: np.ndarray | None = None
         self._z_reference: float | None = None   # force-law height sent last cycle [m]
         self._step_limit = self._joint_step_limit()
@@ -151,6 +155,9 @@ class ImpedanceController:
         self._descent_start = 0.0  # task clock at the start of the approach (moving tare)
         self._debounce = 0
         self._tared = False
+        self._tare_moving = config.tare_moving   # this approach's choice (tare.sticking_ratio)
+        self._moving_std = math.inf   # lowest force std during the move to the start [N]
+        self._descent_std = math.inf  # lowest force std on the way down, before the tare [N]
         self._warned_early = False
         self._tare_request = False
         self._tare_pending = False   # in the tare pause, the re-zeroing not yet requested
@@ -179,6 +186,7 @@ class ImpedanceController:
         self.ik.configure(config.ik())
         self.admittance.set_gains(config.gains())
         self.tracking.correction = config.tracking()
+        self.contact_model.config = config.contact_model()
         self.config = config
         self._step_limit = self._joint_step_limit()
         self._workspace = (np.array(config.workspace_min), np.array(config.workspace_max))
@@ -274,8 +282,27 @@ class ImpedanceController:
         self._ramp_force_reference(dt)
         if c.mode == 'paper':
             return c.table_height + paper_offset(force, self.force_reference, c.table_stiffness)
-        z = self._z_contact + self.admittance.update(force - self.force_reference, dt)
+        if c.uses_contact_model and self._q_measured is not None:
+            height = float(NORMAL @ self._tool_position(self._q_measured))
+            model = self.contact_model.update(height, force, self._force_std, dt)
+            if model is not None:
+                force = model
+        self.fed_back_force = force
+        z = self._z_contact + self._admittance_offset(force - self.force_reference, dt)
         return z + self._tracking_correction(z, dt)
+
+    def _admittance_offset(self, force_error: float, dt: float) -> float:
+        """Advance the admittance by dt in steps of at most control_period (docs/impedance.md).
+
+        Its explicit integration of the damper is stable only for steps below 2 M / B (1.7 ms
+        with estimated_damping 1200): a JointState lost or skipped (dt of 2 ms and more) would
+        otherwise multiply the offset's rate by 1 - B dt / M (-1.4 at 2 ms, -11 at 10 ms).
+        The force error is held over the sub-steps, as over the missing samples.
+        """
+        steps = max(1, math.ceil(dt / self.config.control_period - 1e-6))
+        for _ in range(steps):
+            offset = self.admittance.update(force_error, dt / steps)
+        return offset
 
     def _tracking_correction(self, z_reference: float, dt: float) -> float:
         """Correction of the height command for the servo's tracking error along the normal.
@@ -295,14 +322,18 @@ class ImpedanceController:
     # --- the step ---------------------------------------------------------------------------
 
     def step(self, t: float, q_measured: np.ndarray, force: float | None = None,
-             force_time: float | None = None) -> ControlOutput:
+             force_time: float | None = None, force_std: float | None = None
+             ) -> ControlOutput:
         """Advance to time t [s] with the measured joints and the normal force F_n [N].
 
         force is the component along the table normal of the wrench the environment exerts on
         the tool (pressing on the table: positive), measured at force_time (its stamp); None
-        when no wrench has arrived. Returns the joint command for this cycle.
+        when no wrench has arrived. force_std is its standard deviation [N] if the source
+        reports one (the estimator's covariance; None: unknown), for the contact model.
+        Returns the joint command for this cycle.
         """
         self._events = []
+        self._force_std = force_std
         c = self.config
         q_measured = np.asarray(q_measured, dtype=float)
         dt = 0.0 if self._last_t is None else t - self._last_t
@@ -349,8 +380,17 @@ class ImpedanceController:
             self._set_phase(Phase.RETRACT, 'over-force')
         self._clock += dt
         elapsed = self._clock - self._phase_start
+        if c.uses_contact_model and self.phase == Phase.APPROACH and \
+                (self._tared or c.tare_height <= 0.0) and self._q_measured is not None:
+            # The descent after the tare (the estimate re-zeroed, the joints sliding): the
+            # history of the contact model's first fit and its lowest force std.
+            self.contact_model.observe(float(NORMAL @ self._tool_position(self._q_measured)),
+                                       force if fresh else None, force_std, dt)
         if self.phase == Phase.MOVE_TO_START:
             q_from, q_to, duration = self._joint_move
+            if force_std is not None and fresh and math.isfinite(force_std) and \
+                    0.25 <= elapsed / duration <= 0.75:   # in full motion (not at start-up)
+                self._moving_std = min(self._moving_std, force_std)
             s = min_jerk(elapsed / duration)
             self._command_joints(q_from + (q_to - q_from) * s)
             self.p_cmd = self._tool_position(self.q_cmd)
@@ -360,14 +400,17 @@ class ImpedanceController:
                 self._debounce = 0
                 self._tared = False
                 self._descent_start = self._clock
+                self._tare_moving = self._choose_moving_tare(force_std if fresh else None)
+                self._descent_std = math.inf
                 self._set_phase(Phase.APPROACH)
         elif self.phase == Phase.APPROACH:
             self._approach(force if fresh else None, elapsed)
-        elif self.phase == Phase.TARE and c.tare_moving and self.uses_force:
+        elif self.phase == Phase.TARE and self._tare_moving and self.uses_force:
             # The tare taken on the way down: keep descending, and take no force for contact
             # while the estimator re-zeroes (its output jumps when the tare completes).
             self._descend()
             if elapsed >= c.tare_duration:
+                self.contact_model.clear()
                 self._set_phase(Phase.APPROACH, 'force estimate re-zeroed on the way down')
         elif self.phase == Phase.TARE:
             if self.uses_force and self._contact_detected(force if fresh else None):
@@ -379,6 +422,7 @@ class ImpedanceController:
                 self._tare_request = True
             elif not self._tare_pending and elapsed >= c.tare_settle_time + c.tare_duration:
                 self._approach_from = self.p_cmd.copy()
+                self.contact_model.clear()
                 self._set_phase(Phase.APPROACH, 'force estimate re-zeroed')
         elif self.phase == Phase.CONTACT:
             xy = np.array(c.wipe_start)
@@ -407,6 +451,27 @@ class ImpedanceController:
                     self._fail(self.error_message or 'retracted')
         return self._output()
 
+    def _choose_moving_tare(self, force_std: float | None) -> bool:
+        """Tare on the way down if the estimate is less certain at rest than in motion.
+
+        At the end of the move to the start the arm comes to rest. If the estimate's std then
+        exceeds `tare.sticking_ratio` times its lowest during the move, joints are held by
+        friction the estimator cannot determine (docs/estimator.md 2c): a still tare would keep
+        that friction as an offset, so the tare is taken moving (as `tare.moving`).
+        """
+        c = self.config
+        self._moving_std, lowest = math.inf, self._moving_std
+        if c.tare_moving or c.tare_sticking_ratio <= 0.0 or not self.uses_force:
+            return c.tare_moving
+        if force_std is None or not math.isfinite(force_std) or not math.isfinite(lowest):
+            return False
+        if force_std > c.tare_sticking_ratio * lowest:
+            self._event('info', f'force estimate std {force_std:.3f} N at rest, '
+                        f'{force_std / lowest:.2f} x its lowest in motion: joints stick, the '
+                        'tare is taken moving')
+            return True
+        return False
+
     def _descend(self) -> bool:
         """Moving tare: descend at approach.search_speed from the approach start, no stop.
 
@@ -419,12 +484,30 @@ class ImpedanceController:
             self._fail(f'no contact found down to {z:.3f} m')
             return False
         self._command_position(np.array([*self._approach_from[:2], z]))
-        if not self._tared and z <= c.table_height + c.tare_height + self._sag:
+        std = self._force_std
+        if std is not None and math.isfinite(std) and std > 0.0 and not self._tared:
+            self._descent_std = min(self._descent_std, std)
+        if not self._tared and z <= c.table_height + c.tare_height + self._sag and \
+                self._moving_tare_now(z, std):
             self._tared = True
             self._tare_request = True
             self._set_phase(Phase.TARE, f'{c.tare_height * 1000:.1f} mm above the table, '
                             'moving')
         return True
+
+    def _moving_tare_now(self, z: float, std: float | None) -> bool:
+        """Below tare.height: take the moving tare now, or wait for a well-determined estimate.
+
+        A joint that still sticks on the way down (a backlash flank, say) and breaks free later
+        would change the friction the tare keeps; with the estimate's std reported the tare
+        waits (contact_model.std_ratio of its lowest on the way down) but is taken at the latest
+        where it still ends 1.5 tare durations of descent above the table.
+        """
+        c = self.config
+        latest = c.table_height + self._sag + 1.5 * c.approach_search_speed * c.tare_duration
+        if std is None or not c.uses_contact_model or z <= latest:
+            return True
+        return std <= c.contact_model_std_ratio * self._descent_std
 
     def _descent_depth(self, elapsed: float) -> float:
         """Depth of a descent at the search speed after `elapsed` (ramp at the acceleration)."""
@@ -437,7 +520,7 @@ class ImpedanceController:
 
     def _approach(self, force: float | None, elapsed: float) -> None:
         c = self.config
-        if c.tare_moving and c.tare_height > 0.0 and self.uses_force:
+        if self._tare_moving and c.tare_height > 0.0 and self.uses_force:
             if self.uses_force and self._contact_detected(force):
                 self._enter_contact(force, min(c.approach_search_speed, c.wipe_acceleration
                                                * (self._clock - self._descent_start)))
@@ -523,6 +606,14 @@ class ImpedanceController:
                             '(approach.contact_after_tare)')
             self._debounce = 0
             return False
+        model = self.contact_model
+        if force is not None and force > c.contact_threshold and c.uses_contact_model and \
+                self._force_std is not None and \
+                not self._force_std <= c.contact_model_std_ratio * model.lowest_std:
+            # The estimate is undetermined now (a joint held by friction): a reading of it is
+            # not taken for contact; the descent goes on until a well-determined one says so.
+            self._debounce = 0
+            return False
         if force is not None and force > c.contact_threshold:
             # The tool's height by the encoders (a servo with play or a sagging arm leaves the
             # tool below its command).
@@ -549,6 +640,7 @@ class ImpedanceController:
         self.admittance.set_gains(c.gains())
         self.admittance.reset(x=0.0, v=-speed)
         self.tracking.reset()
+        self.contact_model.contact()
         self._z_reference = None
         self.force_reference = float(force)
         self.first_contact_time = self._last_t

@@ -51,7 +51,11 @@ from ssarm_force_estimator.node_runtime import run_node
 from ssarm_impedance.config import PARAMS, ImpedanceConfig, validate
 from ssarm_impedance.controller import NORMAL, ImpedanceController, Phase
 
-QUEUE_DEPTH = 100   # samples (0.1 s at 1 kHz) queued per input while a callback runs
+QUEUE_DEPTH = 100   # commands (0.1 s at 1 kHz) a reliable writer keeps for a slow reader
+# Samples queued per input while a callback runs: in real time a controller that falls behind
+# answers the newest, at most 10 ms old, rather than a backlog (docs/impedance.md, "Steps
+# longer than the control period"); in lockstep one sample waits at a time.
+INPUT_DEPTH = 10
 WRENCH_TOPICS = {'estimated': '/estimated_wrench', 'ft_sensor': '/ft_sensor/wrench'}
 WARN_PERIOD = 2.0  # s of wall time between repeats of one kind of warning
 
@@ -93,6 +97,8 @@ class ImpedanceNode(Node):
         self._pending: tuple[float, object, np.ndarray, float] | None = None
         self._force: float | None = None
         self._force_stamp: float | None = None
+        self._force_std: float | None = None   # std of the estimate along the normal [N]
+        self._std_stamp: float | None = None   # its stamp (None: no ~/wrench_std seen yet)
         self._last_phase: Phase | None = None
         self.commands_sent = 0
 
@@ -108,16 +114,19 @@ class ImpedanceNode(Node):
         self._desired = np.zeros(6)
         self._joint_decoder = JointStateDecoder()
         self._wrench_decoder = WrenchDecoder()
-        # Sensor-data QoS (best effort), but a deeper queue than its 5 samples: after a stall
-        # of a few ms the backlog is answered in order (each sample carries its own stamp)
-        # rather than dropped, so that every JointState gets its command.
-        sensor = QoSProfile(depth=QUEUE_DEPTH, reliability=qos_profile_sensor_data.reliability,
+        # Sensor-data QoS (best effort), INPUT_DEPTH deep: a stall of a few ms is answered in
+        # order (each sample carries its own stamp); after a longer one the stale samples are
+        # dropped and the law steps over the gap.
+        sensor = QoSProfile(depth=INPUT_DEPTH, reliability=qos_profile_sensor_data.reliability,
                             durability=qos_profile_sensor_data.durability)
         self.create_subscription(JointState, '/joint_states', self._on_joint_state, sensor,
                                  raw=True)
         if config.feedback in WRENCH_TOPICS:
             self.create_subscription(WrenchStamped, WRENCH_TOPICS[config.feedback],
                                      self._on_wrench, sensor, raw=True)
+        if config.uses_contact_model and config.contact_model_std_topic:
+            self.create_subscription(WrenchStamped, config.contact_model_std_topic,
+                                     self._on_wrench_std, sensor, raw=True)
             self.create_timer(0.005, self._on_timer)
         self.create_service(Trigger, '~/start', self._on_start)
         self._tare_client = None
@@ -201,7 +210,7 @@ class ImpedanceNode(Node):
         if self._pending is not None:  # its wrench never came: answer it before moving on
             self._answer_pending()
         self._pending = (stamp, stamp_msg, q, time.monotonic())
-        if self._force_stamp is not None and self._force_stamp >= stamp:
+        if self._inputs_ready(stamp):
             self._answer_pending()
 
     def _on_wrench(self, raw: bytes) -> None:
@@ -222,8 +231,35 @@ class ImpedanceNode(Node):
             f = self.model.fk(self._pending[2])[:3, :3] @ f
         self._force = float(f @ NORMAL)
         self._force_stamp = sec + 1e-9 * nanosec
-        if self._pending is not None and self._force_stamp >= self._pending[0]:
+        if self._pending is not None and self._inputs_ready(self._pending[0]):
             self._answer_pending()
+
+    def _on_wrench_std(self, raw: bytes) -> None:
+        """The estimate's standard deviations (~/wrench_std), for the contact model."""
+        try:
+            sec, nanosec, frame, std = self._wrench_decoder.decode(raw)
+        except MessageError:
+            return
+        f = std[:3]
+        if not np.all(np.isfinite(f)):
+            return
+        if frame and frame != self.config.base_link:
+            self._force_std = float(np.linalg.norm(f))   # another frame: an upper bound
+        else:
+            self._force_std = float(abs(f @ NORMAL))
+        self._std_stamp = sec + 1e-9 * nanosec
+        if self._pending is not None and self._inputs_ready(self._pending[0]):
+            self._answer_pending()
+
+    def _inputs_ready(self, stamp: float) -> bool:
+        """True once the wrench (and its std, once the std topic has spoken) of `stamp` came.
+
+        The std is published just before its estimate, but two topics need not arrive in
+        order; the wall-clock timer answers anyway if one does not come.
+        """
+        if self._force_stamp is None or self._force_stamp < stamp:
+            return False
+        return self._std_stamp is None or self._std_stamp >= stamp
 
     def _on_timer(self) -> None:
         pending = self._pending
@@ -240,7 +276,8 @@ class ImpedanceNode(Node):
 
     def _control(self, stamp: float, stamp_msg, q: np.ndarray) -> None:
         try:
-            out = self.controller.step(stamp, q, self._force, self._force_stamp)
+            out = self.controller.step(stamp, q, self._force, self._force_stamp,
+                                       self._force_std)
         except ValueError as error:
             self._warn('step', f'control step failed: {error}')
             self._send_hold(stamp_msg)

@@ -1,0 +1,161 @@
+"""Contact model along the normal: the surface's height identified online, force from encoders.
+
+The wiping task presses on a surface that behaves like a spring along its normal,
+F_n = k (z_s - z) + d (-z') while the tool moves into it, with k = `table.stiffness`,
+d = `table.damping` and z the tool height by the forward kinematics of the measured (link-side)
+joints. The encoders see z exactly, at once and without noise; the force estimate is noisy,
+lags by the estimator's filter, and is undetermined while the joints that carry F_n stick
+(their friction may be anything within the stiction band, docs/estimator.md section 2c). So the
+controller feeds back the model's force k (z_s - z) and uses the estimate only to identify the
+surface height z_s: the average of z + F/k (the height at which the estimate says the force
+would vanish) over the samples in contact, with the tool height taken `delay` samples back to
+line up with the estimate's lag, forgetting with `time_constant`, and only while the estimate
+is well determined: its standard deviation at most `std_ratio` times the smallest one seen
+since the approach began (the level of sliding joints; the ratio makes the gate independent of
+the arm's noise level). While it is not, z_s holds, so the loop holds the tool where the last
+well-determined force put it instead of integrating a force error nothing can determine.
+
+At contact the samples of the force's rise before the detection (kept in a short history) are
+fitted too: the surface height minimising the squared error of F = k max(0, z_s - z) over that
+window (contact and free samples alike), found by re-partitioning a few times.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+import math
+
+
+@dataclass(frozen=True)
+class ContactModelConfig:
+    """Settings of :class:`ContactModel` (SI units)."""
+
+    stiffness: float = 5000.0       # k [N/m]
+    damping: float = 0.0            # d [N s/m] of the surface while the tool moves into it
+    time_constant: float = 2.0      # [s] forgetting of the height average (0: never forget)
+    std_ratio: float = 1.03         # a force std above this x the lowest seen is not used
+    delay: int = 10                 # [samples] lag of the force estimate behind the encoders
+    history: int = 200               # [samples] kept before contact for the first fit
+    rate_window: int = 5            # [samples] finite difference of the tool height for z'
+
+
+class ContactModel:
+    """Online surface height along the normal and the force it implies (see the module text)."""
+
+    def __init__(self, config: ContactModelConfig) -> None:
+        self.config = config
+        self.surface: float | None = None   # identified surface height z_s [m]
+        self.samples = 0                     # well-determined samples averaged so far
+        self.offset = 0.0                    # the estimate's offset the first fit found [N]
+        self.lowest_std = math.inf           # smallest force std seen since clear() [N]
+        self._length = config.delay + config.rate_window + 1
+        self._heights: deque[float] = deque(maxlen=config.history + self._length)
+        # (delayed height, force, surface damper force) of the usable samples before contact
+        self._before: deque[tuple[float, float, float]] = deque(maxlen=config.history)
+        self.in_contact = False
+
+    def clear(self) -> None:
+        """Forget everything (a new approach)."""
+        self.reset()
+        self.lowest_std = math.inf
+        self._heights.clear()
+        self._before.clear()
+        self.in_contact = False
+
+    def reset(self) -> None:
+        """Forget the surface; the next :meth:`contact` starts a new identification."""
+        self.surface = None
+        self.samples = 0
+
+    def _at(self, back: int) -> float:
+        """Tool height `back` samples ago (the oldest kept if there are fewer)."""
+        index = max(len(self._heights) - 1 - back, 0)
+        return self._heights[index]
+
+    def _sample(self, force: float | None, force_std: float | None, dt: float
+                ) -> tuple[float, float, float] | None:
+        """(delayed height, force, d (-z') then) of this cycle; None if not usable."""
+        c = self.config
+        if force is None or not math.isfinite(force):
+            return None
+        if force_std is not None and math.isfinite(force_std):
+            self.lowest_std = min(self.lowest_std, force_std)
+            if force_std > c.std_ratio * self.lowest_std:
+                return None
+        then = self._at(c.delay)
+        damper = 0.0
+        window = min(c.rate_window, len(self._heights) - 1 - c.delay)
+        if c.damping > 0.0 and window > 0 and dt > 0.0:
+            damper = -c.damping * (then - self._at(c.delay + window)) / (window * dt)
+        return then, force, damper
+
+    def observe(self, height: float, force: float | None, force_std: float | None,
+                dt: float) -> None:
+        """Before contact: keep the tool height [m] and the force sample for the first fit."""
+        self._heights.append(float(height))
+        sample = self._sample(force, force_std, dt)
+        if sample is None:
+            self._before.clear()    # the fit window is the last unbroken run of usable ones
+        else:
+            self._before.append(sample)
+
+    def contact(self) -> None:
+        """Contact detected: fit the surface (and the estimate's offset) to the force's rise."""
+        self.in_contact = True
+        self.reset()
+        self.offset = 0.0
+        points = list(self._before)
+        if not points:
+            return
+        k = self.config.stiffness
+        # F = b + k max(0, z_s - h): the free samples of the same unbroken run give the offset b
+        # the estimate has in this state of the joints (used if beyond one sample's std: the
+        # tare's zero went stale, a joint breaking free after it), the contact ones the
+        # surface; later samples are corrected by the same offset. Start from
+        # the samples with the most force, then re-partition contact/free until it settles.
+        surface = max(h + (f - d) / k for h, f, d in points[-3:])
+        offset = 0.0
+        for _ in range(20):
+            inside = [(h, f - d) for h, f, d in points if h < surface]   # the damper in contact
+            free = [f for h, f, _ in points if h >= surface]
+            if not inside:
+                break
+            offset = sum(free) / len(free) if free else 0.0
+            if not abs(offset) > self.lowest_std:
+                offset = 0.0   # within one sample's noise: the tare's zero holds
+            new = sum(h + (f - offset) / k for h, f in inside) / len(inside)
+            if abs(new - surface) < 1e-9:
+                surface = new
+                break
+            surface = new
+        inside = [p for p in points if p[0] < surface]
+        if inside:
+            self.surface = surface
+            self.offset = offset
+            self.samples = len(inside)
+
+    def update(self, height: float, force: float | None, force_std: float | None,
+               dt: float) -> float | None:
+        """In contact: add one sample; return the model's normal force at `height` [N].
+
+        height: tool height along the normal by the encoders [m]; force: the measured (estimated)
+        normal force of this cycle [N], None if there is none; force_std: its standard deviation
+        [N] (any scalar proportional to it will do), None if unknown (taken as well determined).
+        None is returned while no surface has been identified yet.
+        """
+        c = self.config
+        self._heights.append(float(height))
+        sample = self._sample(force, force_std, dt)
+        if sample is not None:
+            then, force, damper = sample
+            value = then + (force - self.offset - damper) / c.stiffness
+            self.samples += 1
+            gain = 1.0 / self.samples
+            if c.time_constant > 0.0 and dt > 0.0:
+                gain = max(gain, min(dt / c.time_constant, 1.0))
+            self.surface = value if self.surface is None else \
+                self.surface + gain * (value - self.surface)
+        if self.surface is None:
+            return None
+        return c.stiffness * (self.surface - height)

@@ -234,6 +234,13 @@ def format_report(report: dict[str, Any]) -> str:
     return '\n'.join(lines)
 
 
+def plot_paths(directory: Path, count: int) -> list[Path]:
+    """The plot files of `count` bags: residual.png, or residual_K.png per bag."""
+    if count == 1:
+        return [directory / 'residual.png']
+    return [directory / f'residual_{k}.png' for k in range(count)]
+
+
 def write_plots(estimator: Any, states: list[Any], directory: Path) -> list[Path]:
     """Write the low-passed residual per joint before and after the calibration (PNG)."""
     import matplotlib
@@ -267,8 +274,7 @@ def write_plots(estimator: Any, states: list[Any], directory: Path) -> list[Path
         np.atleast_1d(axes)[0].set_title('joint residual (model - measured), free motion')
         np.atleast_1d(axes)[-1].set_xlabel('time [s]')
         fig.tight_layout()
-        paths.append(directory / f'residual_{k}.png' if len(states) > 1
-                     else directory / 'residual.png')
+        paths.append(plot_paths(directory, len(states))[k])
         fig.savefig(paths[-1], dpi=110)
         plt.close(fig)
     return paths
@@ -297,6 +303,10 @@ def run(ns: argparse.Namespace, progress: Progress) -> dict[str, Any]:
         raise UsageError(f'{ns.output} exists; pass --force to overwrite it')
     if ns.output.is_dir():
         raise UsageError(f'{ns.output} is a directory, not a file')
+    if ns.plots is not None and not ns.force:
+        existing = [p for p in plot_paths(ns.plots, len(ns.bags)) if p.exists()]
+        if existing:
+            raise UsageError(f'{existing[0]} exists; pass --force to overwrite it')
     model, config = load_setup(ns.urdf, ns.base_link, ns.tip_link, ns.params_file, None)
     try:
         config = _free_config(config)

@@ -116,6 +116,14 @@ def test_nothing_is_overwritten_without_force(bags, tmp_path, capsys):
     code, _, err = run(capsys, str(bags['free']), '-o', str(output), '--force')
     assert code == 0, err
     assert 'calibration_theta' in output.read_text()
+    # Nor a plot.
+    plots = tmp_path / 'plots'
+    plots.mkdir()
+    (plots / 'residual.png').write_text('mine\n')
+    other = tmp_path / 'other.yaml'
+    code, _, err = run(capsys, str(bags['free']), '-o', str(other), '--plots', str(plots))
+    assert code == 2 and 'residual.png exists' in err and '--force' in err
+    assert (plots / 'residual.png').read_text() == 'mine\n' and not other.exists()
 
 
 def test_bad_bags_are_refused_in_one_line(bags, tmp_path, capsys):

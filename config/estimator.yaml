@@ -83,7 +83,7 @@ ssarm_estimator:
     online_calibration_window: 20.0
     online_calibration_period: 1.0
     online_calibration_guard: 0.2
-    max_gap: 0.1                 # s: a larger stamp step restarts the filters
+    max_gap: 1.0                 # s: a larger stamp step restarts the filters (docs/ros.md)
 
     # --- contact (~/contact, ~/external_joint_torques; docs/ros.md) -------------------------
     # Contact begins when |F| or any external joint torque exceeds its threshold and ends when
@@ -99,9 +99,9 @@ ssarm_estimator:
     contact_inertia_error: 0.02    # relative inertia error: a joint's threshold grows with the
                                    # inertial torque M qdd (backlash impacts); 0: off
     contact_cusum: true            # also a two-sided CUSUM per joint on the residual with its
-    #                                low-pass undone, whitened by the noise settings (r_v +
-    #                                disturbance_variance, velocity_variance); drift: half the
-    #                                joint threshold
+    #                                low-pass undone, whitened by the estimator's noise levels
+    #                                (r_v + disturbance_variance, velocity_variance, or what its
+    #                                calibration learned); drift: half the joint threshold
     contact_false_alarm_period: 3600.0  # s: mean time between false alarms its height is set
     #                                     for (on the noise model; docs/ros.md)
 

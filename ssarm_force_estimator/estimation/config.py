@@ -8,6 +8,8 @@ import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ssarm_force_estimator.params_file import read_node_params
 
 METHODS = ('sise', 'kalman', 'momentum_observer', 'paper')
@@ -69,7 +71,10 @@ class EstimatorConfig:
     online_calibration_window: float = 20.0
     online_calibration_period: float = 1.0
     online_calibration_guard: float = 0.2
-    max_gap: float = 0.1
+    # A stamp step above max_gap restarts the filters. Below it they step over lost samples,
+    # which after 0.1-1 s gaps measured 0.2-1.0 N where a restart gave 2-10 N for a few samples
+    # (docs/ros.md, "Two hosts").
+    max_gap: float = 1.0
     # Contact detection (estimation/contact.py, docs/ros.md): hysteresis on |F| and on each
     # external joint torque; empty contact_torque_threshold: contact_noise_multiple x the
     # residual noise std the noise settings predict (plus the stiction band of a slow joint).
@@ -223,6 +228,15 @@ class EstimatorConfig:
         data = self.to_dict()
         data.update(changes)
         return EstimatorConfig.from_dict(data)
+
+
+def joint_vector(values: tuple[float, ...], n: int, name: str) -> np.ndarray:
+    """Expand a per-joint setting (one value, or n values) to an array of n."""
+    if len(values) == 1:
+        return np.full(n, float(values[0]))
+    if len(values) != n:
+        raise ValueError(f'{name} needs 1 or {n} values (one per joint), got {len(values)}')
+    return np.asarray(values, dtype=float)
 
 
 def component_indices(components: tuple[str, ...]) -> tuple[int, ...]:

@@ -14,20 +14,15 @@ from ssarm_force_estimator.estimation.calibration import (
     dynamics_model,
 )
 from ssarm_force_estimator.estimation.compensation import ResidualPipeline, Signals
-from ssarm_force_estimator.estimation.config import EstimatorConfig, component_indices
+from ssarm_force_estimator.estimation.config import (
+    EstimatorConfig,
+    component_indices,
+    joint_vector,
+)
 from ssarm_force_estimator.estimation.estimate import Estimate
 from ssarm_force_estimator.estimation.filters import lowpass_alpha, lowpass_noise_factor
 from ssarm_force_estimator.estimation.projection import dls
 from ssarm_force_estimator.model import RobotModel
-
-
-def joint_vector(values: tuple[float, ...], n: int, name: str) -> np.ndarray:
-    """Expand a per-joint setting (one value, or n values) to an array of n."""
-    if len(values) == 1:
-        return np.full(n, float(values[0]))
-    if len(values) != n:
-        raise ValueError(f'{name} needs 1 or {n} values (one per joint), got {len(values)}')
-    return np.asarray(values, dtype=float)
 
 
 class Estimator:

@@ -2,8 +2,9 @@
 
 Host A runs the simulator, the estimator and the recorder, host B the impedance controller;
 they talk DDS over UDP on a veth pair only (ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET, multicast
-discovery, shared memory off), in real time. Mid-wipe the link goes down for 0.5 s: no node
-dies, the true contact force stays below 3 x F_d and the task completes. Needs root (network
+discovery, shared memory off), in real time, the estimate (then the F/T sensor) closing the
+loop. Mid-wipe the link goes down for 0.5 s: no node dies, the true contact force stays below
+3 x F_d and the task completes. Needs root (network
 namespaces); skipped with the reason otherwise. The namespaces are always removed.
 """
 
@@ -25,7 +26,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 DESIRED_FORCE = 2.0   # N, config/impedance.yaml
 OUTAGE = 0.5          # s the link is down
-CUT_AFTER = 2.0       # s of wall time into the wipe
+CUT_AFTER = 1.0       # s of wall time into the wipe (one stroke: 4.2 s of sim time)
 
 
 def ip(*args: str) -> None:
@@ -87,12 +88,14 @@ class Host:
     def output(self) -> str:
         return ''.join(self.lines)
 
-    def wait_for(self, text: str, timeout: float) -> None:
+    def wait_for(self, text: str, timeout: float, other: Host | None = None) -> None:
+        """Wait for a line containing text (AssertionError with both hosts' output if not)."""
         deadline = time.monotonic() + timeout
         while not any(text in line for line in self.lines):
-            assert self.process.poll() is None, self.output()
-            assert time.monotonic() < deadline, f'no {text!r} within {timeout} s:\n' + \
-                self.output()
+            both = self.output() + ('' if other is None else
+                                    '\n--- the other host:\n' + other.output())
+            assert self.process.poll() is None, both
+            assert time.monotonic() < deadline, f'no {text!r} within {timeout} s:\n' + both
             time.sleep(0.05)
 
     def finish(self, timeout: float) -> int:
@@ -112,28 +115,32 @@ class Host:
         self._reader.join(timeout=5)
 
 
-def test_split_over_two_hosts_survives_a_link_outage_mid_wipe(two_hosts, tmp_path: Path) -> None:
+@pytest.mark.parametrize('feedback', ['estimated', 'ft_sensor'])
+def test_split_over_two_hosts_survives_a_link_outage_mid_wipe(two_hosts, tmp_path: Path,
+                                                               feedback: str) -> None:
     from ssarm_force_estimator.cdr import decode_stamp, decode_wrenches
     from ssarm_force_estimator.tools.evaluate import Progress, read_bag
 
     (a, dev_a), (b, _) = two_hosts
     bag = tmp_path / 'host_a'
     started = time.monotonic()
-    # The F/T sensor closes the loop: this test is about the split and the outage. With the
-    # estimate in the loop it passed in most runs, but once in a full-suite run the controller
-    # read a 28 N estimate mid-stroke (before the cut) and retracted: not yet explained (README,
-    # "Two machines"). The estimator still runs on host A and is recorded.
-    common = ('--feedback', 'ft_sensor', '--real-time-factor', '1', '--until-done')
-    one_stroke = tmp_path / 'one_stroke.yaml'   # the cut comes 2 s into it: still mid-wipe
+    # The estimate closes the loop (the product's point), then the F/T sensor. In real time
+    # over a link the controller misses JointStates (best effort; a starved controller drops
+    # stale ones), so its step is 2 ms, 10 ms, ...: the admittance sub-steps (README, "Two
+    # machines"). The estimator runs on host A with either feedback, and is recorded.
+    common = ('--feedback', feedback, '--real-time-factor', '1', '--until-done')
+    one_stroke = tmp_path / 'one_stroke.yaml'   # the cut comes 1 s into it: still mid-wipe
     one_stroke.write_text('ssarm_impedance:\n  ros__parameters:\n    wipe:\n      strokes: 1\n')
     host_b = Host(b, '--nodes', 'impedance', '--impedance-params-file', str(one_stroke),
                   *common)
     host_a = Host(a, '--nodes', 'sim,estimator', '--record', str(bag), *common)
     try:
-        host_b.wait_for('task phase wipe', timeout=60)
+        # The controller's own line: ssarm_bringup's 'task phase wipe' (from ~/state) came up
+        # to 20 s late on a loaded machine, and the cut then missed the wipe.
+        host_b.wait_for('phase contact -> wipe', timeout=90, other=host_a)
         time.sleep(CUT_AFTER)
         ip('-n', a, 'link', 'set', dev_a, 'down')
-        cut = time.monotonic()
+        cut, cut_wall = time.monotonic(), time.time_ns()   # the bag's times: system clock
         time.sleep(OUTAGE)
         ip('-n', a, 'link', 'set', dev_a, 'up')
         outage = time.monotonic() - cut
@@ -152,24 +159,51 @@ def test_split_over_two_hosts_survives_a_link_outage_mid_wipe(two_hosts, tmp_pat
     # The outage reached the controller: the JointStates stopped and came back 0.5 s later.
     assert 'time jumped by' in out_b, out_b
     commands: list[bytes] = []
-    _, _, truth_raws = read_bag(bag, '/joint_states', '/ft_sensor/wrench', Progress(False),
-                                {'/joint_commands': ('sensor_msgs/msg/JointState', True,
-                                                     commands)})
+    estimates: list[bytes] = []
+    extra = {'/joint_commands': ('sensor_msgs/msg/JointState', True, commands),
+             '/estimated_wrench': ('geometry_msgs/msg/WrenchStamped', True, estimates)}
+    states, received, truth_raws = read_bag(bag, '/joint_states', '/ft_sensor/wrench',
+                                            Progress(False), extra)
     truth = decode_wrenches(truth_raws)
+    estimate = decode_wrenches(estimates)
+    assert np.all(np.isfinite(estimate.wrench))
+    row = {int(stamp): i for i, stamp in enumerate(truth.stamps)}
+    matched = [(i, row[int(stamp)]) for i, stamp in enumerate(estimate.stamps)
+               if int(stamp) in row]
+    error = np.linalg.norm(estimate.wrench[[i for i, _ in matched], :3]
+                           - truth.wrench[[k for _, k in matched], :3], axis=1)
     t = (truth.stamps - truth.stamps[0]) * 1e-9
     force = np.linalg.norm(truth.wrench[:, :3], axis=1)
-    # The outage in sim time: the commands from host B stop for about 0.5 s.
+    # The cut in sim time: the last JointState host A recorded before it (the recorder is on
+    # host A: the link does not stop it). Around it the commands from host B stop for about
+    # 0.5 s (on a loaded machine other gaps can be longer: only this one is looked at).
+    start = truth.stamps[0] * 1e-9
+    before = max(int(np.searchsorted(received, cut_wall)) - 1, 0)
+    sec, nanosec = decode_stamp(states[before])
+    cut_at = sec + 1e-9 * nanosec - start
     sent = np.sort([sec + 1e-9 * nanosec for sec, nanosec in map(decode_stamp, commands)])
-    gap = int(np.argmax(np.diff(sent)))
-    cut_at, silence = sent[gap] - truth.stamps[0] * 1e-9, sent[gap + 1] - sent[gap]
+    sent -= start
+    near = sent[(sent >= cut_at - 0.2) & (sent <= cut_at + 3.0)]
+    assert near.size >= 2, f'no commands around the cut at {cut_at:.3f} s'
+    gap = int(np.argmax(np.diff(near)))
+    silence = near[gap + 1] - near[gap]
     assert silence >= 0.8 * OUTAGE, silence
+    before_cut = force[(t >= cut_at - 0.1) & (t <= cut_at)]
     peak = int(np.argmax(force))
     holds = out_b.count('-> hold (watchdog)')
     report = (f'two hosts: done in {elapsed:.1f} s wall ({t[-1]:.1f} s of sim time), link down '
-              f'{outage:.2f} s wall, no command from host B for {silence:.3f} s from '
-              f'{cut_at:.3f} s; max true force {force[peak]:.3f} N at {t[peak]:.3f} s (within '
+              f'{outage:.2f} s wall at {cut_at:.3f} s, no command from host B for '
+              f'{silence:.3f} s from {near[gap]:.3f} s; max true force {force[peak]:.3f} N at '
+              f'{t[peak]:.3f} s (within '
               f'1 s after the cut: {force[(t >= cut_at) & (t <= cut_at + 1.0)].max():.3f} N); '
               f'{holds} watchdog holds; truth samples {len(t)}, largest gap '
-              f'{np.diff(t).max():.3f} s')
+              f'{np.diff(t).max():.3f} s; {feedback} feedback, estimate error max '
+              f'{error.max():.3f} N over {len(error)} samples (p99 '
+              f'{np.percentile(error, 99):.3f} N)')
     print(report)
+    for line in (out_a + out_b).splitlines():   # what the nodes warned about, for a failure
+        if 'WARN' in line or 'ERROR' in line:
+            print(line)
     assert force.max() < 3.0 * DESIRED_FORCE, report
+    # The cut came mid-wipe, with the tool on the table (else the test proved nothing).
+    assert before_cut.size and before_cut.min() > 0.25 * DESIRED_FORCE, report

@@ -124,10 +124,11 @@ class ImpedanceNode(Node):
         if config.feedback in WRENCH_TOPICS:
             self.create_subscription(WrenchStamped, WRENCH_TOPICS[config.feedback],
                                      self._on_wrench, sensor, raw=True)
+            self.create_timer(0.005, self._on_timer)   # answers a JointState whose wrench
+            #                                            does not come (wrench_wait_timeout)
         if config.uses_contact_model and config.contact_model_std_topic:
             self.create_subscription(WrenchStamped, config.contact_model_std_topic,
                                      self._on_wrench_std, sensor, raw=True)
-            self.create_timer(0.005, self._on_timer)
         self.create_service(Trigger, '~/start', self._on_start)
         self._tare_client = None
         if config.tare_service:

@@ -143,7 +143,7 @@ def test_split_over_two_hosts_survives_a_link_outage_mid_wipe(two_hosts, tmp_pat
         cut, cut_wall = time.monotonic(), time.time_ns()   # the bag's times: system clock
         time.sleep(OUTAGE)
         ip('-n', a, 'link', 'set', dev_a, 'up')
-        outage = time.monotonic() - cut
+        outage, up_wall = time.monotonic() - cut, time.time_ns()
         code_b = host_b.finish(timeout=60)
         code_a = host_a.finish(timeout=30)
     finally:
@@ -178,21 +178,30 @@ def test_split_over_two_hosts_survives_a_link_outage_mid_wipe(two_hosts, tmp_pat
     # host A: the link does not stop it). Around it the commands from host B stop for about
     # 0.5 s (on a loaded machine other gaps can be longer: only this one is looked at).
     start = truth.stamps[0] * 1e-9
-    before = max(int(np.searchsorted(received, cut_wall)) - 1, 0)
-    sec, nanosec = decode_stamp(states[before])
-    cut_at = sec + 1e-9 * nanosec - start
+
+    def sim_time(wall_ns: int) -> float:
+        """Sim time of the last JointState host A recorded before this system time."""
+        sec, nanosec = decode_stamp(states[max(int(np.searchsorted(received, wall_ns)) - 1, 0)])
+        return sec + 1e-9 * nanosec - start
+
+    # On a loaded machine the simulator runs slower than the wall clock: the outage in sim
+    # time is what it stepped while the link was down.
+    cut_at = sim_time(cut_wall)
+    down = sim_time(up_wall) - cut_at
+    assert down > 0.2 * OUTAGE, down
     sent = np.sort([sec + 1e-9 * nanosec for sec, nanosec in map(decode_stamp, commands)])
     sent -= start
     near = sent[(sent >= cut_at - 0.2) & (sent <= cut_at + 3.0)]
     assert near.size >= 2, f'no commands around the cut at {cut_at:.3f} s'
     gap = int(np.argmax(np.diff(near)))
     silence = near[gap + 1] - near[gap]
-    assert silence >= 0.8 * OUTAGE, silence
+    assert silence >= 0.8 * down, (silence, down)
     before_cut = force[(t >= cut_at - 0.1) & (t <= cut_at)]
     peak = int(np.argmax(force))
     holds = out_b.count('-> hold (watchdog)')
     report = (f'two hosts: done in {elapsed:.1f} s wall ({t[-1]:.1f} s of sim time), link down '
-              f'{outage:.2f} s wall at {cut_at:.3f} s, no command from host B for '
+              f'{outage:.2f} s wall ({down:.3f} s of sim time) at {cut_at:.3f} s, no command '
+              f'from host B for '
               f'{silence:.3f} s from {near[gap]:.3f} s; max true force {force[peak]:.3f} N at '
               f'{t[peak]:.3f} s (within '
               f'1 s after the cut: {force[(t >= cut_at) & (t <= cut_at + 1.0)].max():.3f} N); '

@@ -30,9 +30,9 @@ Sequential test (`cusum`, docs/ros.md): the thresholds above act on the low-pass
 whose filter delays a step by 8 ms and spreads it over ~15. Beside them, a two-sided CUSUM
 (Page 1954; Basseville & Nikiforov 1993) per joint runs on the residual with its low-pass
 undone (the exact inverse of the estimator's sections) and whitened by the noise model: the
-residual's noise is the white torque noise w (the estimator's torque variance, r_v +
-disturbance_variance or what its calibration learned) plus the velocity noise through the
-residual's derivative, sum_j M_ij (n_j,k - n_j,k-1) / dt (the velocity variance; |M_ij| bounded
+residual's noise is the white torque noise w (r_v + disturbance_variance, the noise settings
+the thresholds come from) plus the velocity noise through the residual's derivative,
+sum_j M_ij (n_j,k - n_j,k-1) / dt (velocity_variance; |M_ij| bounded
 by its largest value over the joint range), an MA(1) process whose innovations are white. Its
 whitening filter is a first-order low-pass with the MA pole theta_i, and L_theta[r] / sigma_w
 has unit variance.
@@ -243,23 +243,17 @@ class ContactDetector:
         """The detector of `config` for an estimator: its stiction band and inertia bound.
 
         The Stribeck velocity is the one of the estimator's friction model (its calibration's
-        regressor, which may have chosen it), else the config's; the noise levels of the
-        sequential test are the estimator's own (the kalman's `torque_variance` and
-        `velocity_variance`, which a free-motion calibration may have learned), else the
-        config's.
+        regressor, which may have chosen it), else the config's. The sequential test's noise
+        levels are the config's noise settings, as the thresholds' (not what a calibration
+        learned: the detector stays independent of the noise learner).
         """
         coupling = (inertia_coupling(estimator)
                     if config.contact_inertia_error > 0.0 or config.contact_cusum else None)
         inertia = None if coupling is None else np.diagonal(coupling).copy()
         regressor = getattr(estimator, 'regressor', None)
-        torque_variance = getattr(estimator, 'torque_variance', None)
-        velocity_variance = getattr(estimator, 'velocity_variance', None)
         return cls.from_config(config, estimator.n,  # type: ignore[attr-defined]
                                stiction_band(estimator), inertia,
-                               getattr(regressor, 'stribeck_velocity', None),
-                               None if torque_variance is None else np.sqrt(torque_variance),
-                               None if velocity_variance is None
-                               else np.sqrt(velocity_variance), coupling)
+                               getattr(regressor, 'stribeck_velocity', None), coupling=coupling)
 
     def reset(self) -> None:
         """Forget the state: no contact, the acceleration filter restarts."""

@@ -364,17 +364,22 @@ def test_the_sequential_test_checks_its_arguments() -> None:
         _sequential(coupling=[[1.0, 0.0]])
 
 
-def test_the_cusum_uses_the_estimators_noise_and_inertia_coupling(nominal) -> None:
-    estimator = make_estimator(nominal, EstimatorConfig())
-    detector = ContactDetector.for_estimator(estimator.config, estimator)
-    # A lower torque noise (as a calibration may learn): a larger drift in its units.
-    estimator.torque_variance = estimator.torque_variance / 4.0
-    quieter = ContactDetector.for_estimator(estimator.config, estimator)
-    assert np.allclose(np.array(quieter._drift), 2.0 * np.array(detector._drift))
+def test_the_cusum_uses_the_noise_settings_and_the_inertia_coupling(nominal) -> None:
+    config = EstimatorConfig()
+    estimator = make_estimator(nominal, config)
+    detector = ContactDetector.for_estimator(config, estimator)
+    # Given joint thresholds and 4 x the torque noise: half the drift in its units.
+    given = config.replace(contact_torque_threshold=[0.56])
+    noisier = given.replace(r_v=[4.0 * config.r_v[0]],
+                            disturbance_variance=[4.0 * config.disturbance_variance[0]])
+    assert np.allclose(np.array(ContactDetector.for_estimator(noisier, estimator)._drift),
+                       0.5 * np.array(ContactDetector.for_estimator(given, estimator)._drift))
+    # What a calibration learns does not move it (the thresholds' noise settings).
+    estimator.torque_variance = estimator.torque_variance / 20.0
+    assert ContactDetector.for_estimator(config, estimator)._drift == detector._drift
     # The velocity noise reaches a joint through its whole row of M: a pole at least that of
-    # its own inertia alone; no velocity noise, nothing to whiten.
-    diagonal = ContactDetector.from_config(estimator.config, nominal.n,
-                                           inertia=inertia_bound(estimator))
+    # its own inertia alone; less velocity noise, less to whiten.
+    diagonal = ContactDetector.from_config(config, nominal.n, inertia=inertia_bound(estimator))
     assert all(a >= b for a, b in zip(detector._theta, diagonal._theta, strict=True))
-    estimator.velocity_variance = np.zeros(nominal.n)
-    assert not any(ContactDetector.for_estimator(estimator.config, estimator)._theta)
+    quiet = ContactDetector.for_estimator(config.replace(velocity_variance=[1e-12]), estimator)
+    assert all(a < b for a, b in zip(quiet._theta, detector._theta, strict=True))

@@ -38,6 +38,7 @@ class ContactModelConfig:
     delay: int = 10                 # [samples] lag of the force estimate behind the encoders
     history: int = 200               # [samples] kept before contact for the first fit
     rate_window: int = 5            # [samples] finite difference of the tool height for z'
+    break_samples: int = 20         # [samples] unusable in a row that end the first fit's window
 
 
 class ContactModel:
@@ -54,6 +55,7 @@ class ContactModel:
         # (delayed height, force, surface damper force) of the usable samples before contact
         self._before: deque[tuple[float, float, float]] = deque(maxlen=config.history)
         self.in_contact = False
+        self._unusable = 0
 
     def clear(self) -> None:
         """Forget everything (a new approach)."""
@@ -61,6 +63,7 @@ class ContactModel:
         self.lowest_std = math.inf
         self._heights.clear()
         self._before.clear()
+        self._unusable = 0
         self.in_contact = False
 
     def reset(self) -> None:
@@ -96,12 +99,22 @@ class ContactModel:
         self._heights.append(float(height))
         sample = self._sample(force, force_std, dt)
         if sample is None:
-            self._before.clear()    # the fit window is the last unbroken run of usable ones
+            # The fit window is the last run of usable samples, broken by `break_samples`
+            # unusable ones in a row (a joint held by friction for that long: another regime).
+            self._unusable += 1
+            if self._unusable >= self.config.break_samples:
+                self._before.clear()
         else:
+            self._unusable = 0
             self._before.append(sample)
 
-    def contact(self) -> None:
-        """Contact detected: fit the surface (and the estimate's offset) to the force's rise."""
+    def contact(self, fit_offset: bool = True) -> None:
+        """Contact detected: fit the surface (and the estimate's offset) to the force's rise.
+
+        fit_offset False: the estimate's zero is taken as it is (after a still tare the descent
+        is another state of the joints than the tare, so an offset there says nothing about
+        the samples in contact, which are still like the tare).
+        """
         self.in_contact = True
         self.reset()
         self.offset = 0.0
@@ -122,7 +135,7 @@ class ContactModel:
             if not inside:
                 break
             offset = sum(free) / len(free) if free else 0.0
-            if not abs(offset) > self.lowest_std:
+            if not fit_offset or not abs(offset) > self.lowest_std:
                 offset = 0.0   # within one sample's noise: the tare's zero holds
             new = sum(h + (f - offset) / k for h, f in inside) / len(inside)
             if abs(new - surface) < 1e-9:

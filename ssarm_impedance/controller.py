@@ -640,7 +640,9 @@ class ImpedanceController:
         self.admittance.set_gains(c.gains())
         self.admittance.reset(x=0.0, v=-speed)
         self.tracking.reset()
-        self.contact_model.contact()
+        # The offset of a stale tare is looked for after a moving one (the same state of the
+        # joints as the descent); a still tare's zero is that of the still samples in contact.
+        self.contact_model.contact(fit_offset=self._tare_moving)
         self._z_reference = None
         self.force_reference = float(force)
         self.first_contact_time = self._last_t

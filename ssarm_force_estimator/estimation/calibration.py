@@ -56,6 +56,11 @@ EXCITED = 0.5               # a parameter is "excited" when the data set over ha
 # M makes the noise smaller). The window (a ~10 Hz low-pass, above any free motion's band) takes
 # most of that noise out of both sides; the average of valid equations is a valid equation.
 FIT_WINDOW = 0.04
+# The prior weight: the largest whose held-out error is within ONE_SE standard errors (over the
+# blocks) of the least (the one-standard-error rule: the simplest model the data cannot tell
+# from the best; a short window's few correlated blocks otherwise over-fit it). The estimator's
+# free-motion fit uses it (CalibrationFit's one_se).
+ONE_SE = 1.0
 HEAD_SAMPLES = 16   # the window's length in samples: from the median step of the first ones
 # Candidate friction shape velocities (rad/s) of the coulomb / stribeck columns; the fit keeps
 # the pair (v_c, v_s >= v_c) whose cross-validated residual is least (calibration_friction_
@@ -343,8 +348,10 @@ class CalibrationFit:
     """
 
     def __init__(self, regressor: Regressor | None, n: int, ridge: float = 0.0,
-                 mass_matrices: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
+                 mass_matrices: Callable[[np.ndarray], np.ndarray] | None = None,
+                 one_se: float = 0.0) -> None:
         self.regressor = regressor
+        self.one_se = one_se   # the prior weight's rule (ONE_SE; 0: the least held-out error)
         self.size = regressor.size if regressor is not None else 0
         pairs = regressor.friction_pairs if regressor is not None else []
         # The candidate friction shapes' columns ride along in the normal equations.
@@ -610,7 +617,10 @@ class CalibrationFit:
 
     def _cross_validate(self, parts: list, a: np.ndarray, g: np.ndarray,
                         candidates: np.ndarray) -> tuple[float, float]:
-        """Return the prior weight with the least held-out error (inf: no correction wins).
+        """Return the prior weight of the held-out error (inf: no correction wins).
+
+        With `one_se`, the largest weight whose error is within that many standard errors of
+        the least (the free-motion fit: ONE_SE).
 
         h-block: each block is predicted by a fit on the blocks that are not its neighbours
         (a neighbour shares the held-out block's motion). Too few blocks: the largest weight.
@@ -621,6 +631,7 @@ class CalibrationFit:
             return float(candidates[-1]), 1.0
         gap = 1 if count >= 6 else 0
         errors = np.zeros(len(candidates))
+        per_block = []
         nominal = 0.0
         eye = np.eye(a.shape[0])
         for b, (a_b, g_b, c_b) in enumerate(parts):
@@ -632,9 +643,14 @@ class CalibrationFit:
             matrices = 0.5 * (a_t + a_t.T)[None] + candidates[:, None, None] * eye[None]
             phis = np.linalg.solve(matrices, np.broadcast_to(
                 g_t[:, None], (len(candidates), g_t.shape[0], 1)))[..., 0]
-            errors += c_b - 2.0 * phis @ g_b + np.einsum('cp,pq,cq->c', phis, a_b, phis)
+            held = c_b - 2.0 * phis @ g_b + np.einsum('cp,pq,cq->c', phis, a_b, phis)
+            errors += held
+            per_block.append(held)
             nominal += c_b
         best = int(np.argmin(errors))
+        if self.one_se:   # the one-standard-error rule
+            spread = np.std(np.array(per_block)[:, best]) * np.sqrt(count)
+            best = int(np.flatnonzero(errors <= errors[best] + self.one_se * spread).max())
         share = float(min(errors[best], nominal) / max(nominal, 1e-300))
         return (float(candidates[best]) if errors[best] < nominal else float('inf')), share
 

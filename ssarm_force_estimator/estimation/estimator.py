@@ -7,6 +7,7 @@ import math
 import numpy as np
 
 from ssarm_force_estimator.estimation.calibration import (
+    ONE_SE,
     CalibrationFit,
     Regressor,
     check_configurations,
@@ -69,7 +70,7 @@ class Estimator:
         self.pipeline = ResidualPipeline(dynamics, self.form, config.compensation, self.m_bar,
                                          config.cutoff, self.regressor, config.filter_order)
         self.fit = CalibrationFit(self.regressor, n, config.calibration_ridge,
-                                  self._check_mass_matrices if self.p else None)
+                                  self._check_mass_matrices if self.p else None, ONE_SE)
         self.calibration_message = ''   # why the last fit was refused ('' if it was not)
         self.calibrating = config.calibrating
         self._load_saved()

@@ -16,10 +16,8 @@ what the wrench random walk and the tare absorb. For a white w, var(Delta w) = 2
   var(u_i) = 2 W_i + 6 sum_j D_ij^2 s_j,
 and W_i = (var(u_i) - 6 sum_j D_ij^2 s_j) / 2 given s. A non-white (servo-correlated) w has a
 smaller var(Delta w) than 2 var(w): its white part is smaller, which is what is estimated; it
-is floored at DISTURBANCE_FLOOR of the smallest var(u) / 2. The filter gets one level for all
-joints: the joints' estimates weighted by their precision (1 / var(u_i)^2; where the velocity
-noise's share dominates var(u_i) the difference says little), less twice its error (a level
-no joint resolves is the floor), disturbance_variance().
+is floored at DISTURBANCE_FLOOR of var(u) / 2, and the filter gets the mean over the joints
+(disturbance_variance()).
 """
 
 from __future__ import annotations
@@ -27,9 +25,6 @@ from __future__ import annotations
 import numpy as np
 
 DISTURBANCE_FLOOR = 1e-3   # the white torque's variance is at least this share of var(u) / 2
-SAMPLING_ERROR = 2.0       # std of a joint's var(u_i): this x var(u_i) / sqrt(samples)
-VARIANCE_ERROR = 6.0       # std of the velocity noise's share: this x the share / sqrt(samples)
-UNRESOLVED = 2.0           # the level: the joints' combined W less this many of its std
 
 
 class NoiseStatistics:
@@ -79,20 +74,15 @@ class NoiseStatistics:
             return None
         variance = self.lag0 / self.count
         noise = 6.0 * (self.gain / self.count) @ np.asarray(velocity_variance, dtype=float)
-        white = 0.5 * (variance - noise)
-        # One level for every joint: the joints' W_i weighted by their precision. W_i is a
-        # difference of var(u_i) and the velocity noise's share; its error is the sampling
-        # error of var(u_i) (u a differenced white noise: about SAMPLING_ERROR var(u_i) /
-        # sqrt(N)) plus that of the share (s is a lag-2 covariance, 1/6 of the share:
-        # VARIANCE_ERROR share / sqrt(N)). A joint whose var(u) is mostly velocity noise (heavy
-        # links: D = M / dt is large) hardly counts; the plain mean of floored per-joint levels
-        # was set by those joints' floors (10x the white torque on the Franka Panda's
-        # placeholder inertias). The level is the combined estimate less UNRESOLVED of its
-        # error, a lower bound: where no joint resolves W it is the floor (a too large level
-        # costs accuracy, a small one hardly: docs/calibration.md).
-        error = (SAMPLING_ERROR * variance + VARIANCE_ERROR * np.maximum(noise, 0.0)
-                 + 1e-300) / np.sqrt(self.count)
-        weights = 1.0 / error ** 2   # (the precision: about 1 / var(u_i)^2)
-        level = float(weights @ white / weights.sum()) - UNRESOLVED / np.sqrt(weights.sum())
-        floor = DISTURBANCE_FLOOR * 0.5 * float(np.min(variance)) + 1e-12
-        return np.full(self.n, max(level, floor))
+        floor = DISTURBANCE_FLOOR * 0.5 * variance + 1e-12
+        white = np.maximum(0.5 * (variance - noise), floor)
+        # One level for every joint, the mean: per joint, what is left of the model error on a
+        # poorly modelled joint is not white and makes its own level unreliable (measured on
+        # three arms, docs/calibration.md: per joint 6.05 / 2.87 / 2.16 %, the mean 4.98 /
+        # 2.97 / 2.16 %, the fixed default 5.31 / 4.00 / 3.22 %). Where the velocity noise's
+        # share dominates var(u_i) (heavy links) the level is mostly these floors, i.e. larger
+        # than the white torque; the white part alone (the joints' estimates weighted by their
+        # precision, a lower bound where none resolves it) was tried and is worse on the
+        # SS-arm, whose residual is far from white (A-D 4.31 / 4.77 / 4.75 / 5.32 % -> 6.47 /
+        # 7.20 / 7.72 / 8.51 %), better on the Panda (3.73 -> 3.22 %): docs/calibration.md.
+        return np.full(self.n, float(np.mean(white)))

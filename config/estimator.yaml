@@ -45,6 +45,9 @@ ssarm_estimator:
     jump_detection: true
     jump_false_alarm: 0.00001    # per sample: the noise taken for a jump (threshold 28.5, n = 4)
     jump_force_std: 5.0          # N: size of a force jump, added to each component's prior
+    jump_consistency_time: 0.2   # s: running mean c of the normalised innovation (capped at
+    #                              the threshold); the threshold scales by max(1, c / n), so a
+    #                              chronically inconsistent model (uncalibrated) is no jump
     # A torque transient that accelerates the links (a backlash impact) is cancelled by the
     # residual only as far as M is right: min(|d tau|, |d (M qdd)|) per sample, held with a
     # decaying maximum, times transient_uncertainty is a torque std on every joint.

@@ -78,6 +78,9 @@ DESCRIPTIONS = {
                         'jump (sets the chi-square threshold)',
     'jump_force_std': 'standard deviation of a force jump, N: added to each component\'s '
                       'prior when a jump is detected',
+    'jump_consistency_time': 'time constant of the running mean of the normalised innovation '
+                             'that scales the jump threshold up when the model is '
+                             'chronically inconsistent (an uncalibrated arm), s',
     'transient_uncertainty': 'model error of a joint-torque transient that accelerates the '
                              'links (a backlash impact), as a fraction of it (0: off; kalman)',
     'transient_time': 'time constant of the decaying hold of that transient, s',

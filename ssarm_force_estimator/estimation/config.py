@@ -50,6 +50,7 @@ class EstimatorConfig:
     jump_detection: bool = True
     jump_false_alarm: float = 1e-5
     jump_force_std: float = 5.0
+    jump_consistency_time: float = 0.2
     transient_uncertainty: float = 0.2
     transient_time: float = 0.01
     components: tuple[str, ...] = ('force',)
@@ -74,7 +75,7 @@ class EstimatorConfig:
     # A stamp step above max_gap restarts the filters. Below it they step over lost samples,
     # which after 0.1-1 s gaps measured 0.2-1.0 N where a restart gave 2-10 N for a few samples
     # (docs/ros.md, "Two hosts").
-    max_gap: float = 1.0
+    max_gap: float = 0.1
     # Contact detection (estimation/contact.py, docs/ros.md): hysteresis on |F| and on each
     # external joint torque; empty contact_torque_threshold: contact_noise_multiple x the
     # residual noise std the noise settings predict (plus the stiction band of a slow joint).
@@ -141,7 +142,7 @@ class EstimatorConfig:
                 raise ValueError(f'{name} needs at least one value')
         for name in ('cutoff', 'singular_threshold', 'max_gap', 'coulomb_velocity', 'force_rate',
                      'stribeck_velocity', 'uncertain_force_std', 'jump_force_std',
-                     'transient_time'):
+                     'jump_consistency_time', 'transient_time'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f'{name} must be a positive finite number, got {value}')

@@ -93,6 +93,7 @@ class KalmanEstimator(Estimator):
                                 if config.jump_detection else 0.0)
         self._transient = np.full(3 * self.n + 1, np.nan)
         self._transient[3 * self.n] = 0.0
+        self._consistency = np.array([float(self.n)])
 
     def _method_restart(self) -> None:
         self._started = False
@@ -171,6 +172,7 @@ class KalmanEstimator(Estimator):
         self._stuck = np.zeros(n)   # samples each joint has stuck (joint_torque_variance)
         self._transient = np.full(3 * n + 1, np.nan)   # torque_transient_variance's state
         self._transient[3 * n] = 0.0
+        self._consistency = np.array([float(n)])   # running mean of the NIS (its expectation)
         self._started = True
         return force
 
@@ -203,7 +205,7 @@ class KalmanEstimator(Estimator):
             np.ascontiguousarray(sig.mass[start + k0:stop]), np.ascontiguousarray(g_all[k0:]),
             np.ascontiguousarray(unfiltered[k0:]), dt, variance, self.velocity_variance,
             self._q_f, self._delta, self._force, self._p, self._jump_threshold,
-            self._jump_variance)
+            self._jump_variance, float(self.config.jump_consistency_time), self._consistency)
         self.jumps += int(np.count_nonzero(jumped))
         out[k0:] = forces
         self._last_cov = self._p[self.n:, self.n:]
@@ -237,7 +239,8 @@ class KalmanEstimator(Estimator):
                 self.stiction_variance, self._stribeck_velocity(),
                 float(self.config.stiction_memory), self._stuck,
                 float(self.config.transient_uncertainty), float(self.config.transient_time),
-                self._transient, self._jump_threshold, self._jump_variance)
+                self._transient, self._jump_threshold, self._jump_variance,
+                float(self.config.jump_consistency_time), self._consistency)
         self.jumps += int(np.count_nonzero(jumped))
         self._last_cov = self._p[self.n:, self.n:]
         return wrench, singular, last_raw

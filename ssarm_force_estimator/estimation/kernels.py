@@ -269,7 +269,8 @@ def torque_transient_variance(tau: np.ndarray, qd: np.ndarray, mass: np.ndarray,
 def dynamics_kalman(mass: np.ndarray, g_all: np.ndarray, rho: np.ndarray, dt: np.ndarray,
                     torque_variance: np.ndarray, velocity_variance: np.ndarray, q_f: float,
                     delta: np.ndarray, force: np.ndarray, p: np.ndarray,
-                    jump_threshold: float, jump_variance: float
+                    jump_threshold: float, jump_variance: float, jump_time: float,
+                    jump_state: np.ndarray
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Run the Kalman filter of joint velocity and wrench over N samples.
 
@@ -283,8 +284,13 @@ def dynamics_kalman(mass: np.ndarray, g_all: np.ndarray, rho: np.ndarray, dt: np
     chi-square(n) quantile), the wrench is taken to have jumped at this sample: its prior gets
     jump_variance I more (P^- += Phi diag(0, jump_variance I) Phi^T) before the gain is
     formed, so the filter converges to the new force within this sample's update instead of
-    lagging behind it (jump_threshold <= 0: never). Returns (forces (N, m), delta, force, P,
-    jumped (N,) bool).
+    lagging behind it (jump_threshold <= 0: never). The threshold is scaled by
+    max(1, c / n), c = jump_state[0] a running mean (time constant jump_time) of the normalised
+    innovation squared capped at that scaled threshold: a model whose innovations are
+    chronically larger than its noise says (an uncalibrated arm) raises c as far as they go
+    and does not take every sample for a jump, while one jump moves c by at most
+    dt / jump_time of the threshold. Returns (forces (N, m), delta, force, P, jumped (N,) bool);
+    jump_state is updated in place.
     """
     count, n, m = g_all.shape
     size = n + m
@@ -357,7 +363,11 @@ def dynamics_kalman(mass: np.ndarray, g_all: np.ndarray, rho: np.ndarray, dt: np
                 for c in range(n):
                     acc += s_inv[r, c] * e[c]
                 nis += e[r] * acc
-            if nis > jump_threshold:
+            consistency = jump_state[0]
+            threshold = jump_threshold * (consistency / n if consistency > n else 1.0)
+            rate = h / jump_time if h < jump_time else 1.0
+            jump_state[0] = consistency + rate * (min(nis, threshold) - consistency)
+            if nis > threshold:
                 jumped[k] = True
                 for r in range(n):
                     for c in range(n):
@@ -416,15 +426,16 @@ def acceleration_dynamics_kalman(q: np.ndarray, qd: np.ndarray, tau: np.ndarray,
                                  stribeck_velocity: float, memory: float,
                                  stuck: np.ndarray, transient: float, transient_time: float,
                                  transient_state: np.ndarray, jump_threshold: float,
-                                 jump_variance: float) -> tuple:
+                                 jump_variance: float, jump_time: float,
+                                 jump_state: np.ndarray) -> tuple:
     """Run the kalman method's steady state over N samples in one compiled call.
 
     Fused: acceleration_residual, the tare, G = J^T S, the singularity flags, filter_mass,
     joint_torque_variance (+ torque_transient_variance if transient > 0) and dynamics_kalman
     on the unfiltered residual. Returns the wrenches (N, 6), singular flags (N,), the
     filter's delta, force and P, the last low-passed residual (what a tare takes) and the
-    jump flags (N,); `stuck` and `transient_state` are updated in place. Start-up, tare and
-    calibration windows run the general (unfused) path.
+    jump flags (N,); `stuck`, `transient_state` and `jump_state` are updated in place.
+    Start-up, tare and calibration windows run the general (unfused) path.
     """
     jac, residual, correction, _, unfiltered, frames = acceleration_residual(
         q, qd, tau, dt, alpha, chain, bodies, compensation, m_bar, correct, correction_terms,
@@ -453,7 +464,7 @@ def acceleration_dynamics_kalman(q: np.ndarray, qd: np.ndarray, tau: np.ndarray,
                 variance[s, i] += extra[s]
     forces, delta, force, p, jumped = dynamics_kalman(
         mass, g, unfiltered, dt, variance, velocity_variance, q_f, delta, force, p,
-        jump_threshold, jump_variance)
+        jump_threshold, jump_variance, jump_time, jump_state)
     wrench = np.zeros((count, 6))
     for s in range(count):
         for j in range(m):

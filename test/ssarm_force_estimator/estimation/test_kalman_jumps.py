@@ -149,3 +149,15 @@ def test_jump_settings_are_validated():
         EstimatorConfig(jump_force_std=-1.0)
     with pytest.raises(ValueError, match='transient_uncertainty'):
         EstimatorConfig(transient_uncertainty=-0.1)
+    with pytest.raises(ValueError, match='jump_consistency_time'):
+        EstimatorConfig(jump_consistency_time=0.0)
+
+
+def test_a_chronically_inconsistent_model_is_not_a_train_of_jumps(nominal, synth):
+    """Velocity noise set 100x too small: the running mean of the NIS raises the threshold."""
+    d = _step_data(synth, nominal, wrench=(0.0, 0.0, 0.0), duration=1.5)
+    wrong = dict(velocity_variance=(1e-8,), learn_velocity_noise=False)
+    _, adaptive = _run(nominal, d, **wrong)
+    _, fixed = _run(nominal, d, jump_consistency_time=1e9, **wrong)
+    assert fixed.jumps > 200 and adaptive.jumps < 0.1 * fixed.jumps, (adaptive.jumps,
+                                                                      fixed.jumps)

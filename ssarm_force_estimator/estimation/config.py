@@ -75,7 +75,7 @@ class EstimatorConfig:
     # A stamp step above max_gap restarts the filters. Below it they step over lost samples,
     # which after 0.1-1 s gaps measured 0.2-1.0 N where a restart gave 2-10 N for a few samples
     # (docs/ros.md, "Two hosts").
-    max_gap: float = 0.1
+    max_gap: float = 1.0
     # Contact detection (estimation/contact.py, docs/ros.md): hysteresis on |F| and on each
     # external joint torque; empty contact_torque_threshold: contact_noise_multiple x the
     # residual noise std the noise settings predict (plus the stiction band of a slow joint).

@@ -26,6 +26,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 import copy
 from dataclasses import dataclass, field
 import math
+import sys
 from typing import Any
 
 import numpy as np
@@ -43,6 +44,8 @@ CHUNK = 50             # samples handed to the worker at a time
 SETTLE = 20            # samples after a filter restart or a model switch left out (transient)
 MIN_FREE = 100         # free samples in the window needed to re-tare with a new model
 APPLY_DELAY = 0.2      # s of stamp time between a refit's start and its use
+RESTART_AT_SWITCH = False  # restart the method (kalman) at a switch (measured: no gain)
+SWITCH_INTERVAL = 2e-4  # s: the GIL switch interval with a worker thread (default 5e-3)
 UNREACHABLE = 1e12     # N m: the online detector's joint thresholds (the force decides)
 HOLDOUT = 250          # newest free samples held out to validate a new fit against the current
 FREE_HISTORY = 16      # blocks out of the window whose free samples the tare may still use
@@ -114,9 +117,13 @@ class OnlineCalibration:
         self.fit = CalibrationFit(self.regressor, self.n, self.ridge, self._mass_matrices)
         self.extra = self.fit.extra
         # The tool force decides (the joint torques' null-space part is what is learned).
-        self._detector_config = config.replace(contact_torque_threshold=[UNREACHABLE])
+        self._detector_config = config.replace(contact_torque_threshold=[UNREACHABLE],
+                                               contact_cusum=False)
         self.detector = ContactDetector.for_estimator(self._detector_config, estimator)
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix='online_calib')
+        # The sample path must not wait the interpreter's 5 ms switch interval for the GIL
+        # while the worker runs Python code: hand it over sooner (process-wide).
+        sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL))
         self.refits = 0          # refits taken (accepted or not)
         self.accepted = 0
         self.last: OnlineResult | None = None
@@ -244,7 +251,8 @@ class OnlineCalibration:
             pipeline.state.pop('c2', None)
         if hasattr(est, 'stiction_variance'):   # kalman's stiction band: the new friction
             est.stiction_variance = est._stiction(theta)
-        est._method_restart()
+        if RESTART_AT_SWITCH:
+            est._method_restart()
         self.accepted += 1
         self._model_changed()
 

@@ -9,8 +9,11 @@ from ssarm_force_estimator.estimation import EstimatorConfig, make_estimator
 from ssarm_force_estimator.estimation.online_calibration import null_space_projector
 from ssarm_force_estimator.model import RobotModel
 
+# learn_disturbance_noise off: since 1eea302 the 1 s start-up fit's learned disturbance level
+# makes the start-up estimate on this chain worse than none (16.9 vs 7.0 N; 2.7 N before), and
+# the online refits start from that fit; the noise levels are not learned online anyway.
 ONLINE = dict(calibration='online', calibration_duration=1.0, base_link='base_link',
-              tip_link='tip')
+              tip_link='tip', learn_disturbance_noise=False)
 
 
 @pytest.fixture(scope='module')

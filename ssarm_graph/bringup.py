@@ -38,6 +38,7 @@ from ssarm_force_estimator.resources import config_dir
 
 FEEDBACK = ('estimated', 'ft_sensor', 'none')
 STOP_GRACE = 5.0  # s a child gets after SIGINT (and again after SIGTERM)
+DONE_GRACE = 2.0  # s the controller keeps running after the task ends, when split (README)
 RECORD_STOP_GRACE = 30.0   # s for the recorder: it takes what is still queued first
 # What --record records, with the types the recorder subscribes with before the graph starts
 # (ssarm_record --type). /joint_states comes last: the simulator's first step waits for its
@@ -449,6 +450,13 @@ def main(args: list[str] | None = None) -> int:
                     status = 1
                     break
         print(f'ssarm_bringup: stopping ({reason})', flush=True)
+        if reason.startswith('task ') and 'impedance' in chosen and \
+                set(chosen) - {'record'} != set(NODES) - {'record'}:
+            # Split over machines: the controller's last phase (latched, reliable) must reach
+            # the other machine's ssarm_bringup before the controller's writer goes away.
+            deadline = time.monotonic() + DONE_GRACE
+            while time.monotonic() < deadline and stop.signal is None:
+                executor.spin_once(timeout_sec=0.05)
     except (ValueError, FileNotFoundError, ImportError, ParameterException) as error:
         print(f'ssarm_bringup: {error}', file=sys.stderr, flush=True)
         status = 2

@@ -144,8 +144,12 @@ def test_split_over_two_hosts_survives_a_link_outage_mid_wipe(two_hosts, tmp_pat
         time.sleep(OUTAGE)
         ip('-n', a, 'link', 'set', dev_a, 'up')
         outage, up_wall = time.monotonic() - cut, time.time_ns()
-        code_b = host_b.finish(timeout=60)
-        code_a = host_a.finish(timeout=30)
+        try:   # host A's recorder may take its 30 s grace to write what it is owed
+            code_b = host_b.finish(timeout=90)
+            code_a = host_a.finish(timeout=60)
+        except subprocess.TimeoutExpired as timeout:
+            pytest.fail(f'{timeout}\n--- host A:\n{host_a.output()}\n--- host B:\n'
+                        f'{host_b.output()}')
     finally:
         host_b.stop()
         host_a.stop()
@@ -184,8 +188,8 @@ def test_split_over_two_hosts_survives_a_link_outage_mid_wipe(two_hosts, tmp_pat
         sec, nanosec = decode_stamp(states[max(int(np.searchsorted(received, wall_ns)) - 1, 0)])
         return sec + 1e-9 * nanosec - start
 
-    # On a loaded machine the simulator runs slower than the wall clock: the outage in sim
-    # time is what it stepped while the link was down.
+    # On a loaded machine the simulator runs slower than the wall clock (or catches up): the
+    # outage in sim time is what it stepped while the link was down.
     cut_at = sim_time(cut_wall)
     down = sim_time(up_wall) - cut_at
     assert down > 0.2 * OUTAGE, down
@@ -195,7 +199,9 @@ def test_split_over_two_hosts_survives_a_link_outage_mid_wipe(two_hosts, tmp_pat
     assert near.size >= 2, f'no commands around the cut at {cut_at:.3f} s'
     gap = int(np.argmax(np.diff(near)))
     silence = near[gap + 1] - near[gap]
-    assert silence >= 0.8 * down, (silence, down)
+    # (The recorder's receive times lag the simulator by a varying amount under load, and a
+    # simulator that was behind catches up while the link is down: `down` is approximate.)
+    assert silence >= 0.5 * min(OUTAGE, down), (silence, down)
     before_cut = force[(t >= cut_at - 0.1) & (t <= cut_at)]
     peak = int(np.argmax(force))
     holds = out_b.count('-> hold (watchdog)')

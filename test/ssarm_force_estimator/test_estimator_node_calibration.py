@@ -37,6 +37,19 @@ def save(node: EstimatorNode) -> Trigger.Response:
     return node._on_save_calibration(Trigger.Request(), Trigger.Response())
 
 
+def save_a_calibration(ros_context, path) -> None:
+    """Calibrate a node on 4 s of free motion and save it to `path` by ~/save_calibration."""
+    node = EstimatorNode(context=ros_context, parameter_overrides=[
+        URDF, Parameter('calibration_file', value=str(path))])
+    try:
+        node.estimator.set_calibrating(True)
+        node.estimator.update_batch(*samples(4.0, 10.0, False, 3))
+        node.estimator.set_calibrating(False)
+        assert save(node).success
+    finally:
+        node.destroy_node()
+
+
 def test_save_calibration_then_restart_with_the_file(ros_context, tmp_path):
     path = tmp_path / 'calibration.yaml'
     overrides = [URDF, Parameter('calibration_file', value=str(path))]
@@ -77,15 +90,7 @@ def test_save_calibration_then_restart_with_the_file(ros_context, tmp_path):
 
 def test_a_foreign_calibration_file_is_refused_at_start(ros_context, tmp_path):
     path = tmp_path / 'foreign.yaml'
-    node = EstimatorNode(context=ros_context, parameter_overrides=[
-        URDF, Parameter('calibration_file', value=str(path))])
-    try:
-        node.estimator.set_calibrating(True)
-        node.estimator.update_batch(*samples(4.0, 10.0, False, 3))
-        node.estimator.set_calibrating(False)
-        assert save(node).success
-    finally:
-        node.destroy_node()
+    save_a_calibration(ros_context, path)
     text = path.read_text().replace('joint_4', 'joint_9')
     path.write_text(text)
     with pytest.raises(ValueError, match=f'calibration file {path}: .*joint_9'):
@@ -95,15 +100,7 @@ def test_a_foreign_calibration_file_is_refused_at_start(ros_context, tmp_path):
 
 def test_a_foreign_calibration_params_file_is_refused_naming_the_file(ros_context, tmp_path):
     path = tmp_path / 'calibration.yaml'
-    node = EstimatorNode(context=ros_context, parameter_overrides=[
-        URDF, Parameter('calibration_file', value=str(path))])
-    try:
-        node.estimator.set_calibrating(True)
-        node.estimator.update_batch(*samples(4.0, 10.0, False, 3))
-        node.estimator.set_calibrating(False)
-        assert save(node).success
-    finally:
-        node.destroy_node()
+    save_a_calibration(ros_context, path)
     # The file as it is loads by --params-file.
     node = EstimatorNode(context=ros_context, parameter_overrides=[URDF],
                          cli_args=['--ros-args', '--params-file', str(path)])

@@ -76,6 +76,8 @@ DESCRIPTIONS = {
                       'jump_false_alarm is a step of the wrench: its prior widens (kalman)',
     'jump_false_alarm': 'probability per sample that the model\'s own noise is taken for a '
                         'jump (sets the chi-square threshold)',
+    'jump_confirm_false_alarm': 'probability that a false jump is confirmed by the next '
+                                'sample\'s innovation (one-sided normal test), per detection',
     'jump_force_std': 'standard deviation of a force jump, N: added to each component\'s '
                       'prior when a jump is detected',
     'jump_consistency_time': 'time constant of the running mean of the normalised innovation '
@@ -135,6 +137,7 @@ READ_ONLY = ('reliable', 'input_topic', 'output_topic', *DESCRIPTION_PARAMETERS)
 RANGES = {'cutoff': (0.01, 1000.0), 'singular_threshold': (1e-6, 10.0),
           'tare_duration': (0.0, 60.0), 'calibration_duration': (0.0, 3600.0),
           'max_gap': (1e-4, 3600.0), 'jump_false_alarm': (1e-15, 0.5),
+          'jump_confirm_false_alarm': (1e-15, 0.49),
           'transient_uncertainty': (0.0, 10.0)}
 STATUS_PERIOD = 0.1      # s of stamp time between ~/status messages
 CONTACT_PERIOD = 0.1     # s of stamp time between ~/contact messages without a change
@@ -257,6 +260,12 @@ class EstimatorNode(Node):
         self._description = RobotDescription(self, self.config.urdf, self.config.base_link,
                                               self.config.tip_link, self._use_model)
 
+    def destroy_node(self) -> None:
+        """Stop the estimator's worker (calibration: online), then the node."""
+        if getattr(self, 'estimator', None) is not None:
+            self.estimator.close()
+        super().destroy_node()
+
     def _use_model(self, model: RobotModel, source: str) -> None:
         """Run on this arm from now on (ValueError if the parameters do not fit it)."""
         config = self._calibrated_config(model)
@@ -267,6 +276,8 @@ class EstimatorNode(Node):
         warm_up(model, self.config)   # compiled kernels ready before the first sample
         self._detector = self._contact_detector(self.config, estimator)
         self._torque_encoder = JointStateEncoder(tuple(model.joint_names))
+        if self.estimator is not None:   # its online calibration worker, if any
+            self.estimator.close()
         self.model, self.estimator = model, estimator
         self._index_cache.clear()
         if self.received:   # samples came before: the estimate starts after the last of them
@@ -322,6 +333,7 @@ class EstimatorNode(Node):
                     estimator.r_tare = None if old.r_tare is None else old.r_tare.copy()
                     estimator.reset()
                 self.model, self.estimator = model, estimator
+                old.close()   # its online calibration worker, if any
                 self._index_cache.clear()
                 self._description.set_links(*links)
             if self.estimator is not None:   # thresholds, or the stiction band of a new fit

@@ -153,6 +153,14 @@ class Estimator:
         else:
             self._start_window(self.config.tare_duration, fit=False)
 
+    def close(self) -> None:
+        """Stop what runs beside the estimator (`calibration: online`'s worker process).
+
+        Idempotent; the estimator keeps working on its current model (no more learning).
+        """
+        if self.online is not None:
+            self.online.close()
+
     def set_calibrating(self, on: bool) -> None:
         """Start (True) or end (False) free-motion calibration: the force must be zero meanwhile.
 

@@ -14,20 +14,26 @@ shape choice, M(q) check) over a sliding window of stamp time, and refits period
   switches, `APPLY_DELAY` s of stamp time later, only to a fit the checks accept (else the last
   good model stays and `Estimator.calibration_message` says why).
 Cost: the sample path only buffers the sample and runs the contact detector; the regressor,
-the projection, the normal equations and the refits run on one worker thread, in order. A
-refit's result is taken at a fixed stamp (waiting for it if it is not done), so the estimates
-depend on the data only, not on the timing: `update_batch` == looping `update`.
+the projection, the normal equations and the refits run in one worker PROCESS (multiprocessing,
+'spawn' context: its own interpreter and GIL, so its Python and numpy work never holds up the
+sample path), fed with chunks of samples through a queue, in order. A refit's result is taken
+at a fixed stamp (waiting for it only if it is not done), so the estimates depend on the data
+only, not on the timing: `update_batch` == looping `update`. The process is started (and
+waited for) when the estimator is built and stopped by `close()` (also when the
+OnlineCalibration is collected, at interpreter exit, or when its parent process dies).
 """
 
 from __future__ import annotations
 
 from collections import deque
-from concurrent.futures import Future, ThreadPoolExecutor
 import copy
 from dataclasses import dataclass, field
 import math
-import sys
+import multiprocessing
+import queue
+import signal
 from typing import Any
+import weakref
 
 import numpy as np
 
@@ -45,7 +51,8 @@ SETTLE = 20            # samples after a filter restart or a model switch left o
 MIN_FREE = 100         # free samples in the window needed to re-tare with a new model
 APPLY_DELAY = 0.2      # s of stamp time between a refit's start and its use
 RESTART_AT_SWITCH = False  # restart the method (kalman) at a switch (measured: no gain)
-SWITCH_INTERVAL = 2e-4  # s: the GIL switch interval with a worker thread (default 5e-3)
+START_TIMEOUT = 120.0  # s: the worker process's start-up (imports) before giving up
+STOP_TIMEOUT = 5.0     # s: a worker process's orderly stop before it is terminated
 UNREACHABLE = 1e12     # N m: the online detector's joint thresholds (the force decides)
 HOLDOUT = 250          # newest free samples held out to validate a new fit against the current
 FREE_HISTORY = 16      # blocks out of the window whose free samples the tare may still use
@@ -98,36 +105,19 @@ class OnlineCalibration:
         config = estimator.config
         self.estimator = estimator
         self.n = estimator.n
-        self.window = float(config.online_calibration_window)
         self.period = float(config.online_calibration_period)
         self.guard = float(config.online_calibration_guard)
-        self.cutoff = float(config.cutoff)
-        self.order = int(config.filter_order)
-        # The worker's own regressor (the configured friction pair; its columns of every
-        # candidate pair ride along) and a pipeline using it for the M(q) check: nothing the
-        # sample path uses is touched from the worker thread.
-        self.regressor = copy.copy(estimator.regressor)
-        self.regressor._terms_cache = None
-        self.p = self.regressor.size
-        self._pipeline = copy.copy(estimator.pipeline)
-        self._pipeline.regressor = self.regressor
-        self._check_frames = estimator.model.joint_frames(check_configurations(estimator.model))
-        self.indices = list(estimator.indices)
-        self.ridge = float(config.calibration_ridge)
-        self.fit = CalibrationFit(self.regressor, self.n, self.ridge, self._mass_matrices)
-        self.extra = self.fit.extra
+        # The worker's state: a copy here (for `equations`, tests) and one in the process.
+        self.worker = _Worker(estimator)
+        self.regressor = self.worker.regressor
         # The tool force decides (the joint torques' null-space part is what is learned).
         self._detector_config = config.replace(contact_torque_threshold=[UNREACHABLE],
                                                contact_cusum=False)
         self.detector = ContactDetector.for_estimator(self._detector_config, estimator)
-        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix='online_calib')
-        # The sample path must not wait the interpreter's 5 ms switch interval for the GIL
-        # while the worker runs Python code: hand it over sooner (process-wide).
-        sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL))
         self.refits = 0          # refits taken (accepted or not)
         self.accepted = 0
         self.last: OnlineResult | None = None
-        self.errors: list[str] = []
+        self.errors: list[str] = []   # the worker's, as of its latest answer
         self.handed = 0           # samples handed to the worker, and those near a contact
         self.handed_contact = 0
         self._rows: list[tuple] = []
@@ -136,15 +126,70 @@ class OnlineCalibration:
         self._settle = 0
         self._last_contact = -math.inf      # stamp of the latest contact already handed on
         self._next_refit: float | None = None
-        self._pending: tuple[float, Future] | None = None
-        # Worker state (touched by the worker thread only, after construction).
-        self._blocks: list[_WindowBlock] = []
-        self._current: _WindowBlock | None = None
-        self._ly: tuple[np.ndarray, ...] | None = None   # L[Y, shapes] filter states
-        self._qd_prev: np.ndarray | None = None
-        self._last_stamp: float | None = None
+        self._pending: tuple[float, int] | None = None   # (stamp to apply at, job id)
         self._seen = False
-        self._free_history: deque[_WindowBlock] = deque(maxlen=FREE_HISTORY)
+        self._jobs_sent = 0
+        self._process: Any = None
+        self._start_worker()
+
+    # --- the worker process ------------------------------------------------------------------
+
+    def _start_worker(self) -> None:
+        """Start the worker process and wait until it is ready (its imports take seconds)."""
+        context = multiprocessing.get_context('spawn')
+        self._jobs = context.Queue()
+        self._results = context.Queue()
+        self._process = context.Process(target=_serve, args=(self.worker, self._jobs,
+                                                             self._results),
+                                        name='online_calibration', daemon=True)
+        self._process.start()
+        self._finalizer = weakref.finalize(self, _stop, self._process, self._jobs,
+                                           self._results)
+        kind, *_ = self._receive(START_TIMEOUT)
+        if kind != 'ready':
+            self.close()
+            raise RuntimeError('online calibration: the worker process did not start')
+
+    def _send(self, *job: Any) -> int:
+        """Queue a job for the worker (not waiting); return its id."""
+        self._jobs_sent += 1
+        if self._process is not None:
+            self._jobs.put((self._jobs_sent, *job))
+        return self._jobs_sent
+
+    def _receive(self, timeout: float | None = None) -> tuple:
+        """The worker's next answer; ('dead', reason) if it stopped or did not answer."""
+        process = self._process
+        waited = 0.0
+        while process is not None:
+            try:
+                return self._results.get(timeout=1.0)
+            except queue.Empty:
+                waited += 1.0
+                if not process.is_alive():
+                    return ('dead', f'the worker process ended (exit code {process.exitcode})')
+                if timeout is not None and waited >= timeout:
+                    return ('dead', f'the worker process did not answer in {timeout:g} s')
+        return ('dead', 'the worker process is stopped')
+
+    def _answer(self, job: int) -> tuple:
+        """Wait for the answer to job `job` (answers come in order)."""
+        while True:
+            answer = self._receive()
+            if answer[0] == 'dead':
+                if self._process is not None:
+                    self.errors.append(answer[1])
+                    self.close()
+                    self._rows.clear()
+                return answer
+            if answer[1] == job:
+                self.errors = list(answer[3])
+                return answer
+
+    def configure_worker(self, name: str, value: Any) -> None:
+        """Set one attribute of the worker's state in the process (tests: a picklable value)."""
+        setattr(self.worker, name, value)
+        self._send('set', name, value)
 
     # --- sample path (the estimator's thread) ------------------------------------------------
 
@@ -158,6 +203,8 @@ class OnlineCalibration:
 
     def add(self, estimate: Any, q: np.ndarray, qd: np.ndarray, raw: np.ndarray) -> None:
         """Take one processed sample: its estimate, q, qd (n,) and the raw residual (n,)."""
+        if self._process is None:   # closed (or the worker died): no more learning
+            return
         stamp = float(estimate.stamp)
         flags = estimate.flags
         if self.estimator.theta is not self._theta:   # fitted outside (start-up, calibrating)
@@ -188,12 +235,11 @@ class OnlineCalibration:
             self._next_refit = stamp + self.period
         elif stamp >= self._next_refit and self._pending is None:
             self._next_refit = stamp + self.period
-            self._pending = (stamp + APPLY_DELAY,
-                             self._executor.submit(self._refit, self._model))
+            self._pending = (stamp + APPLY_DELAY, self._send('refit', self._model))
         if self._pending is not None and stamp >= self._pending[0]:
-            future = self._pending[1]
+            job = self._pending[1]
             self._pending = None
-            self._apply(future)
+            self._apply(job)
 
     def _dispatch(self) -> None:
         """Hand the first CHUNK rows to the worker, contact dilated by the guard both ways."""
@@ -215,15 +261,16 @@ class OnlineCalibration:
         self.handed_contact += int(near.sum())
         if contact[:CHUNK].any():
             self._last_contact = float(t[contact[:CHUNK]][-1])
-        self._executor.submit(self._guarded, chunk, near)
+        self._send('rows', chunk, near)
 
-    def _apply(self, future: Future) -> None:
+    def _apply(self, job: int) -> None:
         """Take a refit's result (waiting for it): switch the model only to an accepted fit."""
         est = self.estimator
-        try:
-            result: OnlineResult = future.result()
-        except Exception as exc:   # the last good model stays; say why
-            result = OnlineResult(None, None, None, f'online calibration failed: {exc}')
+        answer = self._answer(job)
+        if answer[0] == 'dead':   # the last good model stays; say why
+            result = OnlineResult(None, None, None, f'online calibration failed: {answer[1]}')
+        else:
+            result = answer[2]
         self.refits += 1
         self.last = result
         if result.theta is None:
@@ -269,19 +316,63 @@ class OnlineCalibration:
         detector.in_contact = self.detector.in_contact
         self.detector = detector
 
+    def equations(self, *args: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The worker's `_Worker.equations` (here, on this process's copy of its state)."""
+        return self.worker.equations(*args)
+
     def contact_share(self) -> float:
         """The share of the samples handed on that were used in the null space only."""
         return self.handed_contact / max(self.handed, 1)
 
     def wait(self) -> None:
         """Block until the worker has processed everything handed to it (tests, tools)."""
-        self._executor.submit(lambda: None).result()
+        if self._process is not None:
+            self._answer(self._send('sync'))
+
+    @property
+    def running(self) -> bool:
+        """Whether the worker process is alive."""
+        return self._process is not None and self._process.is_alive()
 
     def close(self) -> None:
-        """Stop the worker thread (after the jobs handed to it)."""
-        self._executor.shutdown(wait=True)
+        """Stop the worker process (after the jobs handed to it; terminated if it hangs).
 
-    # --- worker thread -----------------------------------------------------------------------
+        Idempotent. Learning stops; the estimator keeps its current model.
+        """
+        if self._process is not None:
+            self._process = None
+            self._finalizer()
+
+
+class _Worker:
+    """The worker's state and work: equations, window and refits (run in the process)."""
+
+    def __init__(self, estimator: Any) -> None:
+        config = estimator.config
+        self.n = estimator.n
+        self.model = estimator.model
+        self.window = float(config.online_calibration_window)
+        self.cutoff = float(config.cutoff)
+        self.order = int(config.filter_order)
+        # Its own regressor (the configured friction pair; its columns of every candidate pair
+        # ride along) and a pipeline using it for the M(q) check.
+        self.regressor = copy.copy(estimator.regressor)
+        self.regressor._terms_cache = None
+        self.p = self.regressor.size
+        self._pipeline = copy.copy(estimator.pipeline)
+        self._pipeline.regressor = self.regressor
+        self._check_frames = estimator.model.joint_frames(check_configurations(estimator.model))
+        self.indices = list(estimator.indices)
+        self.ridge = float(config.calibration_ridge)
+        self.fit = CalibrationFit(self.regressor, self.n, self.ridge)
+        self.extra = self.fit.extra
+        self.errors: list[str] = []
+        self._blocks: list[_WindowBlock] = []
+        self._current: _WindowBlock | None = None
+        self._ly: tuple[np.ndarray, ...] | None = None   # L[Y, shapes] filter states
+        self._qd_prev: np.ndarray | None = None
+        self._last_stamp: float | None = None
+        self._free_history: deque[_WindowBlock] = deque(maxlen=FREE_HISTORY)
 
     def _guarded(self, rows: list[tuple], near: np.ndarray) -> None:
         try:
@@ -301,7 +392,7 @@ class OnlineCalibration:
             return ly, target
         ly = ly.copy()
         target = target.copy()
-        jac = self.estimator.model.jacobian(q[near])[:, self.indices, :]
+        jac = self.model.jacobian(q[near])[:, self.indices, :]
         proj = null_space_projector(jac)
         ly[near] = proj @ ly[near]
         target[near] = np.einsum('kij,kj->ki', proj, target[near])
@@ -496,3 +587,53 @@ class OnlineCalibration:
                 y = sum_y[:, :self.p]
             tare = (sum_r + y @ theta) / count_free
         return OnlineResult(theta, pair, tare, '', samples, free, report)
+
+
+def _serve(worker: _Worker, jobs: Any, results: Any) -> None:
+    """The worker process: take jobs in order until None (or the parent is gone)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # a Ctrl-C stops the parent, which stops us
+    results.put(('ready', 0, None, ()))
+    parent = multiprocessing.parent_process()
+    while True:
+        try:
+            job = jobs.get(timeout=1.0)
+        except queue.Empty:
+            if parent is not None and not parent.is_alive():
+                return
+            continue
+        if job is None:
+            return
+        number, kind, *args = job
+        if kind == 'rows':
+            worker._guarded(*args)
+        elif kind == 'set':
+            setattr(worker, *args)
+        elif kind == 'refit':
+            try:
+                result = worker._refit(*args)
+            except Exception as exc:   # the last good model stays; say why
+                result = OnlineResult(None, None, None,
+                                      f'online calibration failed: {type(exc).__name__}: {exc}')
+            try:
+                results.put(('refit', number, result, tuple(worker.errors)))
+            except Exception:   # pragma: no cover - an unpicklable report: drop it
+                result.report = None
+                results.put(('refit', number, result, tuple(worker.errors)))
+        else:   # 'sync'
+            results.put((kind, number, None, tuple(worker.errors)))
+
+
+def _stop(process: Any, jobs: Any, results: Any) -> None:
+    """Stop a worker process: orderly (after its jobs), else terminate it; free the queues."""
+    try:
+        if process.is_alive():
+            jobs.put(None)
+            process.join(STOP_TIMEOUT)
+            if process.is_alive():
+                process.terminate()
+                process.join(STOP_TIMEOUT)
+    except (OSError, ValueError, AssertionError):   # already gone / closed
+        pass
+    for q in (jobs, results):
+        q.close()
+        q.cancel_join_thread()

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import functools
+import gc
+import os
+
 import numpy as np
 import pytest
 
@@ -100,7 +104,11 @@ def test_a_fit_breaking_physical_consistency_is_refused_and_the_last_good_model_
     good = est.theta.copy()
     accepted = est.online.accepted
     est.online.wait()
-    est.online._mass_matrices = lambda theta: -np.eye(chain7.n)[None]   # "indefinite"
+    # An "indefinite M(q)": sum(theta) diag(-1, 1, ..., 1), for any theta not summing to 0
+    # (picklable: the check runs in the worker process, which cannot import this module).
+    sign = np.diag(np.r_[-1.0, np.ones(chain7.n - 1)])[None]
+    indefinite = functools.partial(np.einsum, 'kij,p->kij', sign)
+    est.online.configure_worker('_mass_matrices', indefinite)
     rest = est.update_batch(data.t[half:], data.q[half:], data.qd[half:], data.effort[half:])
     assert est.online.refits > accepted and est.online.accepted == accepted
     assert 'refused' in est.calibration_message
@@ -129,6 +137,40 @@ def test_online_estimates_depend_on_the_data_only(chain7, synth):
     assert np.all(np.isfinite(out_batch))
     batch.online.close()
     loop.online.close()
+
+
+def test_the_worker_process_stops_on_close_and_with_the_estimator(chain7, synth):
+    data = _use(synth, chain7, synth.perturbed(chain7, 1.1, com_shift=0.01), 3.0, seed=3)
+    est = make_estimator(chain7, EstimatorConfig(**ONLINE))
+    process = est.online._process
+    assert process.is_alive() and process.pid != os.getpid()   # its own interpreter, own GIL
+    est.update_batch(data.t[:2000], data.q[:2000], data.qd[:2000], data.effort[:2000])
+    est.close()
+    assert not process.is_alive() and not est.online.running
+    est.close()                                                 # idempotent
+    rest = est.update_batch(data.t[2000:], data.q[2000:], data.qd[2000:], data.effort[2000:])
+    assert np.all(np.isfinite(rest))                           # runs on, no more learning
+    # Dropped without close(): collected, its process stops too.
+    other = make_estimator(chain7, EstimatorConfig(**ONLINE))
+    process = other.online._process
+    del other
+    gc.collect()
+    process.join(10.0)
+    assert not process.is_alive()
+
+
+def test_a_dead_worker_leaves_the_last_good_model_and_says_why(chain7, synth):
+    data = _use(synth, chain7, synth.perturbed(chain7, 1.1, com_shift=0.01), 6.0, seed=4)
+    est = make_estimator(chain7, EstimatorConfig(**ONLINE))
+    half = data.t.shape[0] // 2
+    est.update_batch(data.t[:half], data.q[:half], data.qd[:half], data.effort[:half])
+    theta = est.theta.copy()
+    est.online._process.kill()
+    est.online._process.join(10.0)
+    rest = est.update_batch(data.t[half:], data.q[half:], data.qd[half:], data.effort[half:])
+    assert np.all(np.isfinite(rest)) and np.array_equal(est.theta, theta)
+    assert 'worker process ended' in est.calibration_message
+    assert not est.online.running
 
 
 def test_online_settings_are_checked():

@@ -66,6 +66,12 @@ HEAD_SAMPLES = 16   # the window's length in samples: from the median step of th
 # the pair (v_c, v_s >= v_c) whose cross-validated residual is least (calibration_friction_
 # velocities; the configured pair always competes).
 FRICTION_VELOCITIES = (0.0025, 0.005, 0.01, 0.02, 0.05)
+# A joint's equation is fitted only while the joint slides: |L[tanh(qd / v)]| >= SLIDING, v the
+# smallest Coulomb velocity (candidate or configured), L the residual's low-pass, i.e. it has
+# moved faster than ~1.5 v over the filter's memory. Near a velocity reversal the friction is
+# not the static curve (pre-sliding, a joint held by stiction, friction lagging the velocity):
+# fitted there the Stribeck term came out narrow and 1.6-2.3x too high (docs/calibration.md).
+SLIDING = 0.9
 
 
 class Regressor:
@@ -392,8 +398,12 @@ class CalibrationFit:
         self.count += count
         if self.size == 0 or count == 0:
             return
+        keep = self._sliding(regressor, shapes)
         if self.extra:
             regressor = np.concatenate([regressor, shapes], axis=-1)
+        if keep is not None:   # a zero row is the valid equation 0 = 0 (averages stay valid)
+            regressor = regressor * keep[..., None]
+            target = target * keep
         if dt is None:
             self._add_equations(regressor, target, np.ones(count, dtype=np.int64))
             return
@@ -405,6 +415,25 @@ class CalibrationFit:
             self._start_windows()
             return
         self._add_windowed(regressor, target)
+
+    def _sliding(self, regressor: np.ndarray, shapes: np.ndarray | None
+                 ) -> np.ndarray | None:
+        """Return where (N, n) joint i slides, |L[tanh(qd_i / v)]| >= SLIDING (None: all).
+
+        From the low-passed Coulomb column of the smallest Coulomb velocity v (a candidate's,
+        else the configured one). Without a Coulomb term every equation is kept.
+        """
+        reg = self.regressor
+        if reg is None or 'coulomb' not in reg.terms:
+            return None
+        if self.extra and reg._coulombs[0] <= reg.coulomb_velocity:
+            sign = shapes[..., 0]   # the candidates' Coulomb columns: the smallest v_c first
+        else:
+            start = reg.slices()['coulomb'].start
+            joints = np.arange(self.n)
+            sign = regressor[:, joints, start + joints]
+        keep = np.abs(sign) >= SLIDING
+        return None if keep.all() else keep
 
     def _start_windows(self) -> None:
         """Set the window's length from the buffered first samples; add them."""

@@ -81,7 +81,8 @@ ssarm_impedance:
       stiffness: 0.0    # N/m
       integral_gain: 0.0  # 1/s
       max_offset: 0.03  # m
-    # Feedback estimated: the force fed back is table.stiffness x the tool's depth (encoders)
+    # Feedback estimated: the force fed back is a stiffness fitted at contact (prior and upper
+    # bound table.stiffness) x the tool's depth (encoders)
     # below a surface height identified online from the estimate while it is well determined
     # (its std, ~/wrench_std, within std_ratio of the lowest since the approach); it holds while
     # friction makes the estimate undetermined (docs/impedance.md, "Contact model").
@@ -90,6 +91,9 @@ ssarm_impedance:
       time_constant: 2.0   # s, forgetting of the surface height average
       std_ratio: 1.03      # an estimate with a larger std ratio does not update the surface
       delay: 10            # samples the estimate lags behind the encoders (its filter)
+      stiffness_prior: 0.0  # > 0: fit k at contact with a prior of this std x table.stiffness;
+      #                       0: k = table.stiffness, given (the ramp fit failed, docs/impedance.md)
+      stiffness_range: 20.0  # fitted k within [table.stiffness / this, table.stiffness]
       std_topic: /ssarm_estimator/wrench_std  # WrenchStamped of the estimate's std ('' none)
     # Servo tracking error along the normal (encoders), high-passed, fed back into the command.
     tracking:

@@ -72,7 +72,8 @@ PARAMS: dict[str, Param] = {
                            'surface [N s/m] (the contact model\'s identification; 0: none)',
                            bounds=(0.0, 1000000.0)),
     'contact_model.enabled': Param(False, 'with feedback estimated, feed back the force of a '
-                                   'contact model, table.stiffness times the depth of the tool '
+                                   'contact model, a stiffness fitted at contact (prior '
+                                   'table.stiffness) times the depth of the tool '
                                    '(encoders) below a surface height identified online from '
                                    'the estimate while it is well determined (docs/impedance.md)'),
     'contact_model.time_constant': Param(2.0, 'forgetting time of the identified surface '
@@ -86,6 +87,13 @@ PARAMS: dict[str, Param] = {
                                      'estimate\'s standard deviations (the estimator\'s '
                                      '~/wrench_std); empty: none, every estimate is taken as '
                                      'well determined', True),
+    'contact_model.stiffness_prior': Param(0.0, 'std of the prior on the surface stiffness '
+                                           'fitted at contact, relative to table.stiffness '
+                                           '(0: k = table.stiffness, not fitted)',
+                                           bounds=(0.0, 1000.0)),
+    'contact_model.stiffness_range': Param(20.0, 'the fitted surface stiffness is kept within '
+                                           '[table.stiffness / this, table.stiffness]',
+                                           bounds=(1.0, 1000000.0)),
     'contact_model.delay': Param(10, 'lag of the force estimate behind the encoders that the '
                                  'surface identification lines up [samples]', bounds=(0, 200)),
     'approach.height': Param(0.03, 'height above the table where the approach starts [m]'),
@@ -206,6 +214,8 @@ class ImpedanceConfig:
     contact_model_time_constant: float = PARAMS['contact_model.time_constant'].default
     contact_model_std_ratio: float = PARAMS['contact_model.std_ratio'].default
     contact_model_delay: int = PARAMS['contact_model.delay'].default
+    contact_model_stiffness_prior: float = PARAMS['contact_model.stiffness_prior'].default
+    contact_model_stiffness_range: float = PARAMS['contact_model.stiffness_range'].default
     contact_model_std_topic: str = PARAMS['contact_model.std_topic'].default
     approach_height: float = PARAMS['approach.height'].default
     approach_speed: float = PARAMS['approach.speed'].default
@@ -286,7 +296,9 @@ class ImpedanceConfig:
         return ContactModelConfig(stiffness=self.table_stiffness, damping=self.table_damping,
                                   time_constant=self.contact_model_time_constant,
                                   std_ratio=self.contact_model_std_ratio,
-                                  delay=self.contact_model_delay)
+                                  delay=self.contact_model_delay,
+                                  stiffness_prior=self.contact_model_stiffness_prior,
+                                  stiffness_range=self.contact_model_stiffness_range)
 
     @property
     def damping(self) -> float:

@@ -1,23 +1,28 @@
 """Contact model along the normal: the surface's height identified online, force from encoders.
 
-The wiping task presses on a surface that behaves like a spring along its normal,
-F_n = k (z_s - z) + d (-z') while the tool moves into it, with k = `table.stiffness`,
-d = `table.damping` and z the tool height by the forward kinematics of the measured (link-side)
-joints. The encoders see z exactly, at once and without noise; the force estimate is noisy,
-lags by the estimator's filter, and is undetermined while the joints that carry F_n stick
-(their friction may be anything within the stiction band, docs/estimator.md section 2c). So the
-controller feeds back the model's force k (z_s - z) and uses the estimate only to identify the
-surface height z_s: the average of z + F/k (the height at which the estimate says the force
-would vanish) over the samples in contact, with the tool height taken `delay` samples back to
-line up with the estimate's lag, forgetting with `time_constant`, and only while the estimate
-is well determined: its standard deviation at most `std_ratio` times the smallest one seen
-since the approach began (the level of sliding joints; the ratio makes the gate independent of
-the arm's noise level). While it is not, z_s holds, so the loop holds the tool where the last
-well-determined force put it instead of integrating a force error nothing can determine.
+The wiping task presses on a surface that behaves like a spring along its normal, F_n = k (z_s
+- z) + d (-z') while the tool moves into it, with k = `table.stiffness` (given; optionally
+fitted at contact, `stiffness_prior`), d = `table.damping` and z the tool height by the forward
+kinematics of the measured (link-side) joints. The encoders see z exactly, at once and without
+noise; the force estimate is noisy, lags by the estimator's filter, and is undetermined while
+the joints that carry F_n stick (their friction may be anything within the stiction band,
+docs/estimator.md section 2c). So the controller feeds back the model's force k (z_s - z) and
+uses the estimate only to identify the surface height z_s: the average of z + F/k (the height
+at which the estimate says the force would vanish) over the samples in contact, with the tool
+height taken `delay` samples back to line up with the estimate's lag, forgetting with
+`time_constant`, and only while the estimate is well determined: its standard deviation at most
+`std_ratio` times the smallest one seen since the approach began (the level of sliding joints;
+the ratio makes the gate independent of the arm's noise level). While it is not, z_s holds, so
+the loop holds the tool where the last well-determined force put it instead of integrating a
+force error nothing can determine.
 
 At contact the samples of the force's rise before the detection (kept in a short history) are
-fitted too: the surface height minimising the squared error of F = k max(0, z_s - z) over that
-window (contact and free samples alike), found by re-partitioning a few times.
+fitted too: the surface height minimising the squared error of F = b + k max(0, z_s - z)
+over that window (contact and free samples alike), found by re-partitioning a few times. With
+`stiffness_prior` > 0 the same fit also finds k (least squares with a prior of that relative
+std around `stiffness`, kept within [stiffness / stiffness_range, stiffness]) and k is used from
+then on; off by default: on the 25-60 samples of a contact ramp the fit is not determined well
+enough (docs/impedance.md, "Contact model").
 """
 
 from __future__ import annotations
@@ -31,7 +36,9 @@ import math
 class ContactModelConfig:
     """Settings of :class:`ContactModel` (SI units)."""
 
-    stiffness: float = 5000.0       # k [N/m]
+    stiffness: float = 5000.0       # prior and upper bound of k [N/m] (the gain check's bound)
+    stiffness_prior: float = 0.0    # std of the prior on k, relative to `stiffness` (0: k fixed)
+    stiffness_range: float = 20.0   # k is kept within [stiffness / stiffness_range, stiffness]
     damping: float = 0.0            # d [N s/m] of the surface while the tool moves into it
     time_constant: float = 2.0      # [s] forgetting of the height average (0: never forget)
     std_ratio: float = 1.03         # a force std above this x the lowest seen is not used
@@ -49,6 +56,7 @@ class ContactModel:
         self.surface: float | None = None   # identified surface height z_s [m]
         self.samples = 0                     # well-determined samples averaged so far
         self.offset = 0.0                    # the estimate's offset the first fit found [N]
+        self.stiffness = config.stiffness    # identified surface stiffness k [N/m]
         self.lowest_std = math.inf           # smallest force std seen since clear() [N]
         self._length = config.delay + config.rate_window + 1
         self._heights: deque[float] = deque(maxlen=config.history + self._length)
@@ -70,6 +78,7 @@ class ContactModel:
         """Forget the surface; the next :meth:`contact` starts a new identification."""
         self.surface = None
         self.samples = 0
+        self.stiffness = self.config.stiffness
 
     def _at(self, back: int) -> float:
         """Tool height `back` samples ago (the oldest kept if there are fewer)."""
@@ -121,12 +130,14 @@ class ContactModel:
         points = list(self._before)
         if not points:
             return
-        k = self.config.stiffness
+        c = self.config
+        k = c.stiffness
         # F = b + k max(0, z_s - h): the free samples of the same unbroken run give the offset b
         # the estimate has in this state of the joints (used if beyond one sample's std: the
         # tare's zero went stale, a joint breaking free after it), the contact ones the
-        # surface; later samples are corrected by the same offset. Start from
-        # the samples with the most force, then re-partition contact/free until it settles.
+        # surface and the stiffness; later samples are corrected by the same offset. Start from
+        # the samples with the most force and the prior k, then re-partition contact/free
+        # until it settles.
         surface = max(h + (f - d) / k for h, f, d in points[-3:])
         offset = 0.0
         for _ in range(20):
@@ -137,6 +148,7 @@ class ContactModel:
             offset = sum(free) / len(free) if free else 0.0
             if not fit_offset or not abs(offset) > self.lowest_std:
                 offset = 0.0   # within one sample's noise: the tare's zero holds
+            k = self._fit_stiffness(inside, offset, k)
             new = sum(h + (f - offset) / k for h, f in inside) / len(inside)
             if abs(new - surface) < 1e-9:
                 surface = new
@@ -146,7 +158,31 @@ class ContactModel:
         if inside:
             self.surface = surface
             self.offset = offset
+            self.stiffness = k
             self.samples = len(inside)
+
+    def _fit_stiffness(self, inside: list[tuple[float, float]], offset: float,
+                       current: float) -> float:
+        """Least-squares k of F - b = a - k h over the contact samples, with the prior on k.
+
+        The prior's weight is (sample std / (stiffness_prior x stiffness))^2 samples' worth of
+        information, so k follows the data where the ramp spans enough depth and the prior
+        where it does not; the result is kept within the configured range.
+        """
+        c = self.config
+        if c.stiffness_prior <= 0.0 or len(inside) < 3:
+            return current
+        sigma = self.lowest_std if math.isfinite(self.lowest_std) else 0.0
+        weight = (sigma / (c.stiffness_prior * c.stiffness)) ** 2 if sigma > 0.0 else 0.0
+        n = len(inside)
+        mean_u = sum(-h for h, _ in inside) / n
+        mean_y = sum(f - offset for _, f in inside) / n
+        suu = sum((-h - mean_u) ** 2 for h, _ in inside)
+        suy = sum((-h - mean_u) * (f - offset - mean_y) for h, f in inside)
+        if suu + weight <= 0.0:
+            return current
+        k = (suy + weight * c.stiffness) / (suu + weight)
+        return min(max(k, c.stiffness / c.stiffness_range), c.stiffness)
 
     def update(self, height: float, force: float | None, force_std: float | None,
                dt: float) -> float | None:
@@ -162,7 +198,7 @@ class ContactModel:
         sample = self._sample(force, force_std, dt)
         if sample is not None:
             then, force, damper = sample
-            value = then + (force - self.offset - damper) / c.stiffness
+            value = then + (force - self.offset - damper) / self.stiffness
             self.samples += 1
             gain = 1.0 / self.samples
             if c.time_constant > 0.0 and dt > 0.0:
@@ -171,4 +207,4 @@ class ContactModel:
                 self.surface + gain * (value - self.surface)
         if self.surface is None:
             return None
-        return c.stiffness * (self.surface - height)
+        return self.stiffness * (self.surface - height)

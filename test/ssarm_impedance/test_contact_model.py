@@ -134,3 +134,30 @@ def test_the_tare_is_taken_moving_when_the_estimate_is_less_certain_at_rest(mode
     arm2 = type(arm)(model)
     controller, _ = run(model, arm2, CONFIG, seconds=3.0, estimate=lambda t, f: (f, 0.25))
     assert not controller._tare_moving
+
+
+def test_the_stiffness_is_given_by_default_and_fitted_with_a_prior() -> None:
+    # The surface is softer (3000 N/m) than the controller's table.stiffness (5000 N/m).
+    def ramp(model: ContactModel, k_true: float, rng) -> float:
+        z = 0.0012
+        for _ in range(300):
+            force = k_true * max(0.0, -z) + 0.02 * rng.standard_normal()
+            model.observe(z, force, 0.25, DT)
+            z -= 0.01 * DT
+        return z
+
+    given = ContactModel(ContactModelConfig(stiffness=K, delay=0))
+    ramp(given, 3000.0, np.random.default_rng(4))
+    given.contact()
+    assert given.stiffness == K
+    fitted = ContactModel(ContactModelConfig(stiffness=K, delay=0, stiffness_prior=1.0))
+    z = ramp(fitted, 3000.0, np.random.default_rng(4))
+    fitted.contact()
+    assert fitted.stiffness == pytest.approx(3000.0, rel=0.05)
+    assert fitted.surface == pytest.approx(0.0, abs=2e-5)
+    assert fitted.update(z, None, None, DT) == pytest.approx(3000.0 * -z, rel=0.05)
+    # Never above the bound the gain check was run with.
+    stiff = ContactModel(ContactModelConfig(stiffness=K, delay=0, stiffness_prior=1.0))
+    ramp(stiff, 9000.0, np.random.default_rng(5))
+    stiff.contact()
+    assert stiff.stiffness == K

@@ -44,6 +44,9 @@ ssarm_estimator:
     # instead of through the random walk's lag (docs/estimator.md, section 2d).
     jump_detection: true
     jump_false_alarm: 0.00001    # per sample: the noise taken for a jump (threshold 28.5, n = 4)
+    jump_confirm_false_alarm: 0.001  # a detected jump is published only if the next sample's
+    #                              innovation agrees with it (one-sided normal test at this tail,
+    #                              3.09 sigma); else it is dropped: a false alarm is no spike
     jump_force_std: 5.0          # N: size of a force jump, added to each component's prior
     jump_consistency_time: 0.2   # s: running mean c of the normalised innovation (capped at
     #                              the threshold); the threshold scales by max(1, c / n), so a

@@ -278,6 +278,8 @@ class EstimatorNode(Node):
         self._torque_encoder = JointStateEncoder(tuple(model.joint_names))
         if self.estimator is not None:   # its online calibration worker, if any
             self.estimator.close()
+        if estimator.online is not None:   # real time: an online refit is taken when ready
+            estimator.online.wait_for_refits = False
         self.model, self.estimator = model, estimator
         self._index_cache.clear()
         if self.received:   # samples came before: the estimate starts after the last of them
@@ -332,6 +334,8 @@ class EstimatorNode(Node):
                     estimator.calibrated = True
                     estimator.r_tare = None if old.r_tare is None else old.r_tare.copy()
                     estimator.reset()
+                if estimator.online is not None:   # real time: a refit is taken when ready
+                    estimator.online.wait_for_refits = False
                 self.model, self.estimator = model, estimator
                 old.close()   # its online calibration worker, if any
                 self._index_cache.clear()

@@ -49,6 +49,7 @@ class EstimatorConfig:
     # kalman: a step of the wrench (contact made or broken) detected from the innovation.
     jump_detection: bool = True
     jump_false_alarm: float = 1e-5
+    jump_confirm_false_alarm: float = 1e-3
     jump_force_std: float = 5.0
     jump_consistency_time: float = 0.2
     transient_uncertainty: float = 0.2
@@ -130,6 +131,10 @@ class EstimatorConfig:
         if not (math.isfinite(self.jump_false_alarm) and 0.0 < self.jump_false_alarm < 1.0):
             raise ValueError(f'jump_false_alarm must be a probability in (0, 1) (per sample), '
                              f'got {self.jump_false_alarm}')
+        if not (math.isfinite(self.jump_confirm_false_alarm)
+                and 0.0 < self.jump_confirm_false_alarm < 0.5):
+            raise ValueError(f'jump_confirm_false_alarm must be a probability in (0, 0.5) (per '
+                             f'detected jump), got {self.jump_confirm_false_alarm}')
         if not (math.isfinite(self.transient_uncertainty) and self.transient_uncertainty >= 0.0):
             raise ValueError(f'transient_uncertainty must be a non-negative finite number (0: '
                              f'off), got {self.transient_uncertainty}')

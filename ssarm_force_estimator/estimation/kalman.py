@@ -12,7 +12,10 @@ calibration, which average or fit it.
 Jumps (`jump_detection`): an innovation too large for the model (normalised innovation squared
 above the chi-square(n) quantile of `jump_false_alarm`) is taken for a step of the wrench at
 that sample, whose prior then gets `jump_force_std^2` more, so the filter follows a contact
-made or broken within that sample instead of lagging it by the random walk's time constant.
+made or broken within a sample or two instead of lagging it by the random walk's time constant.
+That jump branch is published only when the next sample's innovation agrees with it (a
+one-sided normal test at `jump_confirm_false_alarm`); otherwise it is dropped, so a false alarm
+(a noise outlier) never shows in the estimate.
 Torque transients (`transient_uncertainty`) add a model-error variance to every joint so that
 a backlash impact (which the residual cancels only as far as M is right) is not such a jump.
 """
@@ -20,6 +23,7 @@ a backlash impact (which the residual cancels only as far as M is right) is not 
 from __future__ import annotations
 
 import math
+from statistics import NormalDist
 
 import numpy as np
 
@@ -30,6 +34,7 @@ from ssarm_force_estimator.estimation.kernels import (
     acceleration_dynamics_kalman,
     dynamics_kalman,
     joint_torque_variance,
+    jump_state_size,
     torque_transient_variance,
 )
 from ssarm_force_estimator.estimation.noise import NoiseStatistics
@@ -91,9 +96,16 @@ class KalmanEstimator(Estimator):
         self.jumps = 0   # force jumps detected since construction (jump_detection)
         self._jump_threshold = (chi_square_quantile(self.n, config.jump_false_alarm)
                                 if config.jump_detection else 0.0)
+        self._jump_confirm = NormalDist().inv_cdf(1.0 - config.jump_confirm_false_alarm)
         self._transient = np.full(3 * self.n + 1, np.nan)
         self._transient[3 * self.n] = 0.0
-        self._consistency = np.array([float(self.n)])
+        self._jump_memory = self._jump_state()
+
+    def _jump_state(self) -> np.ndarray:
+        """dynamics_kalman's jump state: the NIS's running mean at its expectation n, no branch."""
+        state = np.zeros(jump_state_size(self.n, self.m))
+        state[0] = float(self.n)
+        return state
 
     def _method_restart(self) -> None:
         self._started = False
@@ -172,7 +184,7 @@ class KalmanEstimator(Estimator):
         self._stuck = np.zeros(n)   # samples each joint has stuck (joint_torque_variance)
         self._transient = np.full(3 * n + 1, np.nan)   # torque_transient_variance's state
         self._transient[3 * n] = 0.0
-        self._consistency = np.array([float(n)])   # running mean of the NIS (its expectation)
+        self._jump_memory = self._jump_state()
         self._started = True
         return force
 
@@ -205,7 +217,8 @@ class KalmanEstimator(Estimator):
             np.ascontiguousarray(sig.mass[start + k0:stop]), np.ascontiguousarray(g_all[k0:]),
             np.ascontiguousarray(unfiltered[k0:]), dt, variance, self.velocity_variance,
             self._q_f, self._delta, self._force, self._p, self._jump_threshold,
-            self._jump_variance, float(self.config.jump_consistency_time), self._consistency)
+            self._jump_variance, float(self.config.jump_consistency_time), self._jump_confirm,
+            self._jump_memory)
         self.jumps += int(np.count_nonzero(jumped))
         out[k0:] = forces
         self._last_cov = self._p[self.n:, self.n:]
@@ -240,7 +253,7 @@ class KalmanEstimator(Estimator):
                 float(self.config.stiction_memory), self._stuck,
                 float(self.config.transient_uncertainty), float(self.config.transient_time),
                 self._transient, self._jump_threshold, self._jump_variance,
-                float(self.config.jump_consistency_time), self._consistency)
+                float(self.config.jump_consistency_time), self._jump_confirm, self._jump_memory)
         self.jumps += int(np.count_nonzero(jumped))
         self._last_cov = self._p[self.n:, self.n:]
         return wrench, singular, last_raw

@@ -266,11 +266,124 @@ def torque_transient_variance(tau: np.ndarray, qd: np.ndarray, mass: np.ndarray,
 
 
 @numba.njit(cache=True)
+def _kalman_predict(p: np.ndarray, b: np.ndarray, inv: np.ndarray, torque_variance: np.ndarray,
+                    h: float, q_f: float, a: np.ndarray) -> None:
+    """P <- Phi (P + diag(0, q_f I)) Phi^T + diag(h^2 M^-1 W M^-T, 0), Phi = [[I, B], [0, I]]."""
+    n, m = b.shape
+    size = n + m
+    for j in range(m):
+        p[n + j, n + j] += q_f
+    for r in range(size):
+        for c in range(size):
+            acc = p[r, c]
+            if r < n:
+                for j in range(m):
+                    acc += b[r, j] * p[n + j, c]
+            a[r, c] = acc
+    for r in range(size):
+        for c in range(size):
+            acc = a[r, c]
+            if c < n:
+                for j in range(m):
+                    acc += a[r, n + j] * b[c, j]
+            p[r, c] = acc
+    for r in range(n):
+        for c in range(n):
+            acc = 0.0
+            for i in range(n):
+                acc += inv[r, i] * torque_variance[i] * inv[c, i]
+            p[r, c] += h * h * acc
+
+
+@numba.njit(cache=True)
+def _kalman_innovation(inv: np.ndarray, g: np.ndarray, rho: np.ndarray, force: np.ndarray,
+                       delta: np.ndarray, h: float, e: np.ndarray) -> None:
+    """e = h M^-1 (rho - G F) - delta: the innovation qd - v^- in the residual form."""
+    n, m = g.shape
+    for i in range(n):
+        acc = 0.0
+        for c in range(n):
+            r_c = rho[c]
+            for j in range(m):
+                r_c -= g[c, j] * force[j]
+            acc += inv[i, c] * r_c
+        e[i] = h * acc - delta[i]
+
+
+@numba.njit(cache=True)
+def _kalman_s_inverse(p: np.ndarray, velocity_variance: np.ndarray, s_matrix: np.ndarray,
+                      s_inv: np.ndarray, work_a: np.ndarray, work_b: np.ndarray) -> None:
+    """s_inv = (P^-_vv + R_n)^-1."""
+    n = s_matrix.shape[0]
+    for r in range(n):
+        for c in range(n):
+            s_matrix[r, c] = 0.5 * (p[r, c] + p[c, r])
+        s_matrix[r, r] += velocity_variance[r]
+    spd_inverse_into(s_matrix, s_inv, work_a, work_b)
+
+
+@numba.njit(cache=True)
+def _kalman_widen(p: np.ndarray, b: np.ndarray, jump_variance: float) -> None:
+    """P^- += Phi diag(0, jump_variance I) Phi^T: the wrench's prior of a jump at this sample."""
+    n, m = b.shape
+    for r in range(n):
+        for c in range(n):
+            acc = 0.0
+            for j in range(m):
+                acc += b[r, j] * b[c, j]
+            p[r, c] += jump_variance * acc
+        for j in range(m):
+            p[r, n + j] += jump_variance * b[r, j]
+            p[n + j, r] += jump_variance * b[r, j]
+    for j in range(m):
+        p[n + j, n + j] += jump_variance
+
+
+@numba.njit(cache=True)
+def _kalman_update(p: np.ndarray, s_inv: np.ndarray, e: np.ndarray, force: np.ndarray,
+                   delta: np.ndarray, gain: np.ndarray, pk: np.ndarray) -> None:
+    """The measurement update of [v; F] with H = [I 0], in place (delta = v_hat - qd)."""
+    size = p.shape[0]
+    n = e.shape[0]
+    m = size - n
+    for r in range(size):
+        for c in range(n):
+            acc = 0.0
+            for i in range(n):
+                acc += p[r, i] * s_inv[i, c]
+            gain[r, c] = acc
+    for j in range(m):
+        acc = 0.0
+        for c in range(n):
+            acc += gain[n + j, c] * e[c]
+        force[j] += acc
+    for i in range(n):
+        acc = -e[i]
+        for c in range(n):
+            acc += gain[i, c] * e[c]
+        delta[i] = acc
+    for r in range(size):
+        for c in range(size):
+            acc = p[r, c]
+            for i in range(n):
+                acc -= gain[r, i] * p[i, c]
+            pk[r, c] = acc
+    for r in range(size):
+        for c in range(size):
+            p[r, c] = 0.5 * (pk[r, c] + pk[c, r])
+
+
+def jump_state_size(n: int, m: int) -> int:
+    """Length of dynamics_kalman's jump_state for n joints and m wrench components."""
+    return 2 + n + m + (n + m) ** 2
+
+
+@numba.njit(cache=True)
 def dynamics_kalman(mass: np.ndarray, g_all: np.ndarray, rho: np.ndarray, dt: np.ndarray,
                     torque_variance: np.ndarray, velocity_variance: np.ndarray, q_f: float,
                     delta: np.ndarray, force: np.ndarray, p: np.ndarray,
                     jump_threshold: float, jump_variance: float, jump_time: float,
-                    jump_state: np.ndarray
+                    jump_confirm: float, jump_state: np.ndarray
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Run the Kalman filter of joint velocity and wrench over N samples.
 
@@ -280,17 +393,27 @@ def dynamics_kalman(mass: np.ndarray, g_all: np.ndarray, rho: np.ndarray, dt: np
     residual rho_k = M (qd_k - qd_{k-1}) / dt + h - tau (minus the tare), the innovation is
     qd_k - v_k^- = -delta_{k-1} + dt M^-1 (rho_k - G F), with delta = v_hat - qd the filtered
     minus the measured velocity, so neither v nor h is needed.
-    Jumps: when the normalised innovation squared e^T S^-1 e exceeds jump_threshold (a
-    chi-square(n) quantile), the wrench is taken to have jumped at this sample: its prior gets
-    jump_variance I more (P^- += Phi diag(0, jump_variance I) Phi^T) before the gain is
-    formed, so the filter converges to the new force within this sample's update instead of
-    lagging behind it (jump_threshold <= 0: never). The threshold is scaled by
-    max(1, c / n), c = jump_state[0] a running mean (time constant jump_time) of the normalised
-    innovation squared capped at that scaled threshold: a model whose innovations are
-    chronically larger than its noise says (an uncalibrated arm) raises c as far as they go
-    and does not take every sample for a jump, while one jump moves c by at most
-    dt / jump_time of the threshold. Returns (forces (N, m), delta, force, P, jumped (N,) bool);
-    jump_state is updated in place.
+    Jumps, two hypotheses over two samples: when the normalised innovation squared
+    e^T S^-1 e exceeds jump_threshold (a chi-square(n) quantile) at sample k, a second filter
+    (the jump branch) starts from this sample's prior with jump_variance I more for the wrench
+    (P^- += Phi diag(0, jump_variance I) Phi^T) and takes this sample's innovation; the
+    filter itself (the no-jump branch) and its output go on as without. At sample k + 1 both
+    predict: u = e_0 - e_1, the innovation the jump branch explains away, and the no-jump
+    innovation's component along it, z = u^T S^-1 e_0 / sqrt(u^T S^-1 u), is N(0, 1) without
+    a jump (u depends on the data up to k only) and about sqrt(u^T S^-1 u) with one. z >
+    jump_confirm (a normal quantile) confirms the jump: the jump branch becomes the filter
+    (its force, published from sample k + 1: one sample of lag) and jumped[k + 1] is set;
+    otherwise it is dropped, so a false alarm of the first test never reaches the output, and
+    the innovation that dropped it does not start a branch itself (a one-sample outlier's
+    return, which is as large as the outlier, is not a new jump).
+    jump_threshold <= 0: never. The threshold is scaled by max(1, c / n), c = jump_state[0]
+    a running mean (time constant jump_time) of the normalised innovation squared capped at
+    that scaled threshold: a model whose innovations are chronically larger than its noise
+    says (an uncalibrated arm) raises c as far as they go and does not take every sample for
+    a jump, while one jump moves c by at most dt / jump_time of the threshold.
+    jump_state (jump_state_size(n, m)): c, a pending jump branch (0 / 1), its delta, force
+    and P, carried between calls and updated in place. Returns (forces (N, m), delta, force,
+    P, jumped (N,) bool).
     """
     count, n, m = g_all.shape
     size = n + m
@@ -309,6 +432,15 @@ def dynamics_kalman(mass: np.ndarray, g_all: np.ndarray, rho: np.ndarray, dt: np
     s_inv = np.empty((n, n))
     work_a = np.empty((n, n))
     work_b = np.empty((n, n))
+    # The pending jump branch, stored flat in jump_state: [c, pending, delta, force, P].
+    delta_j = jump_state[2:2 + n].copy()
+    force_j = jump_state[2 + n:2 + n + m].copy()
+    p_j = np.empty((size, size))
+    for r in range(size):
+        for c in range(size):
+            p_j[r, c] = jump_state[2 + n + m + r * size + c]
+    e_j = np.empty(n)
+    s_inv_j = np.empty((n, n))
     for k in range(count):
         h = dt[k]
         spd_inverse_into(mass[k], inv, work_a, work_b)
@@ -319,43 +451,9 @@ def dynamics_kalman(mass: np.ndarray, g_all: np.ndarray, rho: np.ndarray, dt: np
                 for c in range(n):
                     acc += inv[i, c] * g[c, j]
                 b[i, j] = h * acc
-        for j in range(m):
-            p[n + j, n + j] += q_f
-        # P = Phi P Phi^T with Phi = [[I, B], [0, I]], then + the torque noise.
-        for r in range(size):
-            for c in range(size):
-                acc = p[r, c]
-                if r < n:
-                    for j in range(m):
-                        acc += b[r, j] * p[n + j, c]
-                a[r, c] = acc
-        for r in range(size):
-            for c in range(size):
-                acc = a[r, c]
-                if c < n:
-                    for j in range(m):
-                        acc += a[r, n + j] * b[c, j]
-                p[r, c] = acc
-        for r in range(n):
-            for c in range(n):
-                acc = 0.0
-                for i in range(n):
-                    acc += inv[r, i] * torque_variance[k, i] * inv[c, i]
-                p[r, c] += h * h * acc
-        # Innovation, gain, update.
-        for i in range(n):
-            acc = 0.0
-            for c in range(n):
-                r_c = rho[k, c]
-                for j in range(m):
-                    r_c -= g[c, j] * force[j]
-                acc += inv[i, c] * r_c
-            e[i] = h * acc - delta[i]
-        for r in range(n):
-            for c in range(n):
-                s_matrix[r, c] = 0.5 * (p[r, c] + p[c, r])
-            s_matrix[r, r] += velocity_variance[r]
-        spd_inverse_into(s_matrix, s_inv, work_a, work_b)
+        _kalman_predict(p, b, inv, torque_variance[k], h, q_f, a)
+        _kalman_innovation(inv, g, rho[k], force, delta, h, e)
+        _kalman_s_inverse(p, velocity_variance, s_matrix, s_inv, work_a, work_b)
         if jump_threshold > 0.0:
             nis = 0.0
             for r in range(n):
@@ -367,50 +465,54 @@ def dynamics_kalman(mass: np.ndarray, g_all: np.ndarray, rho: np.ndarray, dt: np
             threshold = jump_threshold * (consistency / n if consistency > n else 1.0)
             rate = h / jump_time if h < jump_time else 1.0
             jump_state[0] = consistency + rate * (min(nis, threshold) - consistency)
-            if nis > threshold:
-                jumped[k] = True
+            tested = jump_state[1] > 0.0
+            if tested:   # a jump branch from the last sample: confirm or drop
+                jump_state[1] = 0.0
+                _kalman_predict(p_j, b, inv, torque_variance[k], h, q_f, a)
+                _kalman_innovation(inv, g, rho[k], force_j, delta_j, h, e_j)
+                along = 0.0
+                norm = 0.0
                 for r in range(n):
+                    acc_e = 0.0
+                    acc_u = 0.0
                     for c in range(n):
-                        acc = 0.0
-                        for j in range(m):
-                            acc += b[r, j] * b[c, j]
-                        p[r, c] += jump_variance * acc
+                        acc_e += s_inv[r, c] * e[c]
+                        acc_u += s_inv[r, c] * (e[c] - e_j[c])
+                    along += (e[r] - e_j[r]) * acc_e
+                    norm += (e[r] - e_j[r]) * acc_u
+                if norm > 0.0 and along > jump_confirm * np.sqrt(norm):
+                    jumped[k] = True
+                    _kalman_s_inverse(p_j, velocity_variance, s_matrix, s_inv, work_a, work_b)
+                    for r in range(size):
+                        for c in range(size):
+                            p[r, c] = p_j[r, c]
+                    for i in range(n):
+                        delta[i] = delta_j[i]
+                        e[i] = e_j[i]
                     for j in range(m):
-                        p[r, n + j] += jump_variance * b[r, j]
-                        p[n + j, r] += jump_variance * b[r, j]
+                        force[j] = force_j[j]
+            # Start a jump branch at this sample, unless this innovation has just been the
+            # evidence against one (the return of a one-sample outlier is no new jump).
+            if nis > threshold and not tested:
+                jump_state[1] = 1.0
+                for r in range(size):
+                    for c in range(size):
+                        p_j[r, c] = p[r, c]
+                for i in range(n):
+                    delta_j[i] = delta[i]
                 for j in range(m):
-                    p[n + j, n + j] += jump_variance
-                for r in range(n):
-                    for c in range(n):
-                        s_matrix[r, c] = 0.5 * (p[r, c] + p[c, r])
-                    s_matrix[r, r] += velocity_variance[r]
-                spd_inverse_into(s_matrix, s_inv, work_a, work_b)
-        for r in range(size):
-            for c in range(n):
-                acc = 0.0
-                for i in range(n):
-                    acc += p[r, i] * s_inv[i, c]
-                gain[r, c] = acc
+                    force_j[j] = force[j]
+                _kalman_widen(p_j, b, jump_variance)
+                _kalman_s_inverse(p_j, velocity_variance, s_matrix, s_inv_j, work_a, work_b)
+                _kalman_update(p_j, s_inv_j, e, force_j, delta_j, gain, pk)
+        _kalman_update(p, s_inv, e, force, delta, gain, pk)
         for j in range(m):
-            acc = 0.0
-            for c in range(n):
-                acc += gain[n + j, c] * e[c]
-            force[j] += acc
             out[k, j] = force[j]
-        for i in range(n):
-            acc = -e[i]
-            for c in range(n):
-                acc += gain[i, c] * e[c]
-            delta[i] = acc
-        for r in range(size):
-            for c in range(size):
-                acc = p[r, c]
-                for i in range(n):
-                    acc -= gain[r, i] * p[i, c]
-                pk[r, c] = acc
-        for r in range(size):
-            for c in range(size):
-                p[r, c] = 0.5 * (pk[r, c] + pk[c, r])
+    jump_state[2:2 + n] = delta_j
+    jump_state[2 + n:2 + n + m] = force_j
+    for r in range(size):
+        for c in range(size):
+            jump_state[2 + n + m + r * size + c] = p_j[r, c]
     return out, delta, force, p, jumped
 
 
@@ -427,7 +529,7 @@ def acceleration_dynamics_kalman(q: np.ndarray, qd: np.ndarray, tau: np.ndarray,
                                  stuck: np.ndarray, transient: float, transient_time: float,
                                  transient_state: np.ndarray, jump_threshold: float,
                                  jump_variance: float, jump_time: float,
-                                 jump_state: np.ndarray) -> tuple:
+                                 jump_confirm: float, jump_state: np.ndarray) -> tuple:
     """Run the kalman method's steady state over N samples in one compiled call.
 
     Fused: acceleration_residual, the tare, G = J^T S, the singularity flags, filter_mass,
@@ -464,7 +566,7 @@ def acceleration_dynamics_kalman(q: np.ndarray, qd: np.ndarray, tau: np.ndarray,
                 variance[s, i] += extra[s]
     forces, delta, force, p, jumped = dynamics_kalman(
         mass, g, unfiltered, dt, variance, velocity_variance, q_f, delta, force, p,
-        jump_threshold, jump_variance, jump_time, jump_state)
+        jump_threshold, jump_variance, jump_time, jump_confirm, jump_state)
     wrench = np.zeros((count, 6))
     for s in range(count):
         for j in range(m):

@@ -97,6 +97,23 @@ def test_no_jump_without_a_step(nominal, synth):
     assert np.array_equal(on, off)
 
 
+def test_a_noise_outlier_is_not_published(nominal, synth):
+    """A one-sample velocity outlier (20 sigma: NIS ~ 400 >> 28.5) fires the first test only.
+
+    Its jump branch is dropped at the next sample (that innovation does not agree), so the
+    estimate is the plain filter's, sample for sample: no spike (docs/estimator.md 2d).
+    """
+    d = _step_data(synth, nominal, wrench=(0.0, 0.0, 0.0), duration=1.0)
+    k = int(np.searchsorted(d.t, 0.6))
+    d.qd[k, 1] += 0.02
+    on, est = _run(nominal, d)
+    off, _ = _run(nominal, d, jump_detection=False)
+    assert est.jumps == 0
+    assert np.array_equal(on, off)
+    # The same outlier published at once (the first test alone) would be a spike of newtons.
+    assert np.abs(off[k]).max() < 1.0
+
+
 def test_a_torque_transient_is_not_a_jump(nominal, synth):
     """A torque burst the model's inertia explains only to 80 % is no jump (transient model).
 
@@ -151,6 +168,8 @@ def test_jump_settings_are_validated():
         EstimatorConfig(transient_uncertainty=-0.1)
     with pytest.raises(ValueError, match='jump_consistency_time'):
         EstimatorConfig(jump_consistency_time=0.0)
+    with pytest.raises(ValueError, match='jump_confirm_false_alarm'):
+        EstimatorConfig(jump_confirm_false_alarm=0.5)
 
 
 def test_a_chronically_inconsistent_model_is_not_a_train_of_jumps(nominal, synth):
@@ -159,5 +178,6 @@ def test_a_chronically_inconsistent_model_is_not_a_train_of_jumps(nominal, synth
     wrong = dict(velocity_variance=(1e-8,), learn_velocity_noise=False)
     _, adaptive = _run(nominal, d, **wrong)
     _, fixed = _run(nominal, d, jump_consistency_time=1e9, **wrong)
-    assert fixed.jumps > 200 and adaptive.jumps < 0.1 * fixed.jumps, (adaptive.jumps,
+    # (confirmed jumps: 922 before the next-sample confirmation, 83 with it, 3 with both)
+    assert fixed.jumps > 50 and adaptive.jumps < 0.1 * fixed.jumps, (adaptive.jumps,
                                                                       fixed.jumps)

@@ -10,6 +10,7 @@ from ssarm_force_estimator.estimation.kernels import (
     dynamics_kalman,
     filter_mass,
     joint_torque_variance,
+    jump_state_size,
 )
 
 
@@ -69,7 +70,8 @@ def test_dynamics_kalman_equals_the_textbook_velocity_and_wrench_filter():
     p0[n:, n:] = np.eye(m)
     out, delta, force, p, jumped = dynamics_kalman(
         mass[1:], g[1:], rho[1:], dt[1:], torque_var[1:], velocity_var, q_f, np.zeros(n),
-        force0, p0, 0.0, 0.0, 1.0, np.array([4.0]))   # no jump detection: the plain filter
+        force0, p0, 0.0, 0.0, 1.0, 3.09,
+        np.zeros(jump_state_size(n, m)) + 4.0)   # no jump detection: the plain filter
     assert not jumped.any()
     # Textbook: x = [v; F], predict with the known input, update with H = [I 0].
     x = np.concatenate([qd[0], force0])

@@ -298,7 +298,9 @@ class ImpedanceConfig:
                                   std_ratio=self.contact_model_std_ratio,
                                   delay=self.contact_model_delay,
                                   stiffness_prior=self.contact_model_stiffness_prior,
-                                  stiffness_range=self.contact_model_stiffness_range)
+                                  stiffness_range=self.contact_model_stiffness_range,
+                                  fallback_ratio=max(self.tare_sticking_ratio,
+                                                     self.contact_model_std_ratio))
 
     @property
     def damping(self) -> float:

@@ -30,6 +30,7 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass
 import math
+import statistics
 
 
 @dataclass(frozen=True)
@@ -46,6 +47,8 @@ class ContactModelConfig:
     history: int = 200               # [samples] kept before contact for the first fit
     rate_window: int = 5            # [samples] finite difference of the tool height for z'
     break_samples: int = 20         # [samples] unusable in a row that end the first fit's window
+    std_window: int = 21            # [samples] running median of the std for its lowest level
+    fallback_ratio: float = 0.0     # the first fit's gate if none is within std_ratio (0: none)
 
 
 class ContactModel:
@@ -57,11 +60,14 @@ class ContactModel:
         self.samples = 0                     # well-determined samples averaged so far
         self.offset = 0.0                    # the estimate's offset the first fit found [N]
         self.stiffness = config.stiffness    # identified surface stiffness k [N/m]
-        self.lowest_std = math.inf           # smallest force std seen since clear() [N]
+        self.lowest_std = math.inf           # lowest running median of the std since clear() [N]
+        self._stds: deque[float] = deque(maxlen=max(config.std_window, 1))
         self._length = config.delay + config.rate_window + 1
         self._heights: deque[float] = deque(maxlen=config.history + self._length)
         # (delayed height, force, surface damper force) of the usable samples before contact
         self._before: deque[tuple[float, float, float]] = deque(maxlen=config.history)
+        self._loose: deque[tuple[float, float, float]] = deque(maxlen=config.history)
+        self._loose_unusable = 0
         self.in_contact = False
         self._unusable = 0
 
@@ -69,9 +75,12 @@ class ContactModel:
         """Forget everything (a new approach)."""
         self.reset()
         self.lowest_std = math.inf
+        self._stds.clear()
         self._heights.clear()
         self._before.clear()
+        self._loose.clear()
         self._unusable = 0
+        self._loose_unusable = 0
         self.in_contact = False
 
     def reset(self) -> None:
@@ -85,15 +94,27 @@ class ContactModel:
         index = max(len(self._heights) - 1 - back, 0)
         return self._heights[index]
 
-    def _sample(self, force: float | None, force_std: float | None, dt: float
+    def _sample(self, force: float | None, force_std: float | None, dt: float,
+                ratio: float | None = None, level: bool = True
                 ) -> tuple[float, float, float] | None:
-        """(delayed height, force, d (-z') then) of this cycle; None if not usable."""
+        """(delayed height, force, d (-z') then) of this cycle; None if not usable.
+
+        ratio: the std gate (x the lowest level), `std_ratio` if None; level: this sample
+        updates the lowest level (once per cycle).
+        """
         c = self.config
+        ratio = c.std_ratio if ratio is None else ratio
         if force is None or not math.isfinite(force):
             return None
         if force_std is not None and math.isfinite(force_std):
-            self.lowest_std = min(self.lowest_std, force_std)
-            if force_std > c.std_ratio * self.lowest_std:
+            # The level of sliding joints: the lowest running median, so that a single
+            # sample's dip (the estimator's covariance at the end of a tare: 0.06 N against a
+            # level of 0.31 N in case B) does not set a gate nothing passes afterwards.
+            if level:
+                self._stds.append(float(force_std))
+            if level and len(self._stds) == self._stds.maxlen:
+                self.lowest_std = min(self.lowest_std, statistics.median(self._stds))
+            if force_std > ratio * self.lowest_std:
                 return None
         then = self._at(c.delay)
         damper = 0.0
@@ -107,6 +128,13 @@ class ContactModel:
         """Before contact: keep the tool height [m] and the force sample for the first fit."""
         self._heights.append(float(height))
         sample = self._sample(force, force_std, dt)
+        if self.config.fallback_ratio > self.config.std_ratio:
+            loose = self._sample(force, force_std, dt, self.config.fallback_ratio, False)
+            self._loose_unusable = 0 if loose is not None else self._loose_unusable + 1
+            if loose is not None:
+                self._loose.append(loose)
+            elif self._loose_unusable >= self.config.break_samples:
+                self._loose.clear()
         if sample is None:
             # The fit window is the last run of usable samples, broken by `break_samples`
             # unusable ones in a row (a joint held by friction for that long: another regime).
@@ -127,7 +155,9 @@ class ContactModel:
         self.in_contact = True
         self.reset()
         self.offset = 0.0
-        points = list(self._before)
+        # No sample within std_ratio (the std of sliding joints rising as the tool presses):
+        # the run within fallback_ratio (the contact detection's gate) rather than nothing.
+        points = list(self._before) or list(self._loose)
         if not points:
             return
         c = self.config

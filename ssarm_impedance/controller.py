@@ -609,7 +609,7 @@ class ImpedanceController:
         model = self.contact_model
         if force is not None and force > c.contact_threshold and c.uses_contact_model and \
                 self._force_std is not None and \
-                not self._force_std <= c.contact_model_std_ratio * model.lowest_std:
+                not self._force_std <= self._sticking_ratio * model.lowest_std:
             # The estimate is undetermined now (a joint held by friction): a reading of it is
             # not taken for contact; the descent goes on until a well-determined one says so.
             self._debounce = 0
@@ -632,6 +632,18 @@ class ImpedanceController:
         else:
             self._debounce = 0
         return self._debounce >= c.debounce
+
+    @property
+    def _sticking_ratio(self) -> float:
+        """Std ratio above which friction holds joints, for the contact detection.
+
+        `tare.sticking_ratio` (a joint held by friction: 2-2.5 x the sliding level), not the
+        surface fit's tighter `contact_model.std_ratio`: the std of sliding joints rises by
+        5-10 % as the tool presses (case B), and at 1.03 x the sliding level the detection
+        waited for ten quiet samples in a row, or for ever (contact at 8 N, or max_force).
+        """
+        c = self.config
+        return max(c.contact_model_std_ratio, c.tare_sticking_ratio)
 
     def _enter_contact(self, force: float, speed: float) -> None:
         """Switch to the force law, bumplessly: offset 0 at the current command, its speed."""

@@ -161,3 +161,22 @@ def test_the_stiffness_is_given_by_default_and_fitted_with_a_prior() -> None:
     ramp(stiff, 9000.0, np.random.default_rng(5))
     stiff.contact()
     assert stiff.stiffness == K
+
+
+def test_a_one_sample_dip_of_the_std_does_not_close_the_gate_and_the_fallback_fits() -> None:
+    def run(config: ContactModelConfig, std_in_contact: float) -> ContactModel:
+        model = ContactModel(config)
+        rng = np.random.default_rng(6)
+        z = 0.003
+        for i in range(400):
+            std = 0.06 if i == 50 else (0.25 if z > 0.0 else std_in_contact)   # a tare's dip
+            model.observe(z, K * max(0.0, -z) + 0.02 * rng.standard_normal(), std, DT)
+            z -= 0.01 * DT
+        model.contact()
+        return model
+
+    base = ContactModelConfig(stiffness=K, delay=0)
+    assert run(base, 0.25).surface == pytest.approx(0.0, abs=1e-5)   # the dip ignored
+    assert run(base, 0.29).surface is None   # pressing raised the std beyond std_ratio
+    fallback = run(replace(base, fallback_ratio=1.5), 0.29)
+    assert fallback.surface == pytest.approx(0.0, abs=1e-5)

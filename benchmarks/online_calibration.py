@@ -15,7 +15,9 @@ max error, non-finite estimates) with:
 Goal (issue 11 item 7): online <= 1.5 x calibrated after 10 s of use. Also printed: the share of
 the use run the online estimator's detector saw as contact (its samples were used only in the
 null space of J^T), its refits taken / accepted, and the per-sample cost of `update` with and
-without online calibration (median / p99 / max, the sample path; the worker thread runs beside).
+without online calibration (median / p99 / max, the sample path; the worker process runs
+beside). `--timing S`: also in real time at 1 kHz, with refits taken when ready (`online`, as
+the node) and at their stamp, waited for (`online-wait`, as offline tools).
 """
 
 from __future__ import annotations
@@ -149,13 +151,17 @@ def main(args: list[str] | None = None) -> int:
                 online.close()
         rows.append((name, model.n, results, costs, extra))
         if ns.timing > 0.0 and len(rows) == 1:
-            for condition in ('none', 'online'):
-                estimator = make_estimator(model, config_for(model, condition, overrides))
+            for condition in ('none', 'online', 'online-wait'):
+                estimator = make_estimator(model, config_for(model, condition.split('-')[0],
+                                                             overrides))
+                if estimator.online is not None:   # as the node: refits taken when ready
+                    estimator.online.wait_for_refits = condition == 'online-wait'
                 spent = paced(estimator, use, 2000.0, ns.timing)[1000:]
                 timing[condition] = (np.median(spent) * 1e3, np.percentile(spent, 99) * 1e3,
                                      np.percentile(spent, 99.9) * 1e3, spent.max() * 1e3)
                 if getattr(estimator, 'online', None) is not None:
-                    timing['refits'] = (estimator.online.accepted, estimator.online.refits)
+                    timing[condition + ' refits'] = (estimator.online.accepted,
+                                                     estimator.online.refits)
                     estimator.online.close()
             timing['arm'] = name
     header = (f'{"arm":<14}{"n":>3} | ' + ' | '.join(f'{c:>22}' for c in CONDITIONS)
@@ -183,11 +189,14 @@ def main(args: list[str] | None = None) -> int:
     if timing:
         print(f'\nreal time (1 kHz, {ns.timing:g} s of {timing["arm"]}\'s use run, after its '
               f'first second): Estimator.update [ms] median / p99 / p99.9 / max')
-        for condition in ('none', 'online'):
+        for condition in ('none', 'online', 'online-wait'):
             m, p, p3, x = timing[condition]
-            print(f'  {condition:<8} {m:.3f} / {p:.3f} / {p3:.3f} / {x:.2f}')
-        print(f'  online refits accepted / taken: {timing["refits"][0]} / {timing["refits"][1]}'
-              f'; load average {os.getloadavg()[0]:.1f}')
+            refits = timing.get(condition + ' refits')
+            taken = f'   refits accepted / taken {refits[0]} / {refits[1]}' if refits else ''
+            print(f'  {condition:<12} {m:.3f} / {p:.3f} / {p3:.3f} / {x:.2f}{taken}')
+        print(f'  (online: refits taken when ready, as the node does; online-wait: at their '
+              f'stamp, waited for if late); load average {os.getloadavg()[0]:.1f}, '
+              f'{os.getloadavg()[1]:.1f}, {os.getloadavg()[2]:.1f}')
     return 0
 
 

@@ -11,8 +11,8 @@ shape choice, M(q) check) over a sliding window of stamp time, and refits period
   components, N = I - J^T (J^T)^+: N r = -N Y theta, in which the contact force J^T F drops
   out (4 of 7 directions on a 7-joint arm for a 3-D force);
 - every `online_calibration_period` s of stamp time the window's blocks are fitted; the model
-  switches, `APPLY_DELAY` s of stamp time later, only to a fit the checks accept (else the last
-  good model stays and `Estimator.calibration_message` says why).
+  switches, `APPLY_AFTER` periods of stamp time later, only to a fit the checks accept (else
+  the last good model stays and `Estimator.calibration_message` says why).
 Cost: the sample path only buffers the sample and runs the contact detector; the regressor,
 the projection, the normal equations and the refits run in one worker PROCESS (multiprocessing,
 'spawn' context: its own interpreter and GIL, so its Python and numpy work never holds up the
@@ -26,12 +26,17 @@ OnlineCalibration is collected, at interpreter exit, or when its parent process 
 from __future__ import annotations
 
 from collections import deque
+import contextlib
 import copy
 from dataclasses import dataclass, field
+import fcntl
 import math
 import multiprocessing
-import queue
+import os
 import signal
+import sys
+import time
+import types
 from typing import Any
 import weakref
 
@@ -49,11 +54,19 @@ BLOCK_SECONDS = 0.25   # s of stamp time per cross-validation block (the offline
 CHUNK = 50             # samples handed to the worker at a time
 SETTLE = 20            # samples after a filter restart or a model switch left out (transient)
 MIN_FREE = 100         # free samples in the window needed to re-tare with a new model
-APPLY_DELAY = 0.2      # s of stamp time between a refit's start and its use
+APPLY_AFTER = 0.9      # periods of stamp time between a refit's start and its use (a refit of
+                       # a 20 s window takes ~0.4-0.8 s on a loaded machine: measured)
+WORKER_NICE = 5        # added niceness of the worker process (the sample path first)
 RESTART_AT_SWITCH = False  # restart the method (kalman) at a switch (measured: no gain)
 START_TIMEOUT = 120.0  # s: the worker process's start-up (imports) before giving up
 STOP_TIMEOUT = 5.0     # s: a worker process's orderly stop before it is terminated
+PIPE_SETSIZE = 1031    # fcntl F_SETPIPE_SZ (Linux)
+PIPE_BYTES = 1 << 20   # the job pipe's buffer: ~100 chunks (s of data) if the worker is busy
 UNREACHABLE = 1e12     # N m: the online detector's joint thresholds (the force decides)
+FIT_BLOCKS = 10        # at most this many cross-validation blocks per refit (merged)
+HELD_TOLERANCE = 0.0   # standard errors of the held-out comparison a new model may lose by
+                       # (measured at 1.0: KUKA 2.12x -> 2.08x, Panda 2.91x -> 4.07x, xArm6
+                       # 4.34 % -> 7.61 %: worse; the rejections were not within the noise)
 HOLDOUT = 250          # newest free samples held out to validate a new fit against the current
 FREE_HISTORY = 16      # blocks out of the window whose free samples the tare may still use
 
@@ -129,6 +142,11 @@ class OnlineCalibration:
         self._pending: tuple[float, int] | None = None   # (stamp to apply at, job id)
         self._seen = False
         self._jobs_sent = 0
+        self._answers: dict[int, tuple] = {}   # answers read ahead (`_ready`)
+        # True: a refit's result is taken at its stamp, waited for if late (the estimates
+        # depend on the data only). False (a real-time node): taken at the first sample at or
+        # after that stamp at which it is ready; no wait, the next refit starts after it.
+        self.wait_for_refits = True
         self._process: Any = None
         self._start_worker()
 
@@ -137,12 +155,27 @@ class OnlineCalibration:
     def _start_worker(self) -> None:
         """Start the worker process and wait until it is ready (its imports take seconds)."""
         context = multiprocessing.get_context('spawn')
-        self._jobs = context.Queue()
-        self._results = context.Queue()
-        self._process = context.Process(target=_serve, args=(self.worker, self._jobs,
-                                                             self._results),
+        # Pipes, written by the caller's thread (no feeder thread to share the GIL with); the
+        # job pipe's buffer enlarged so that a busy worker does not block the sample path.
+        job_reader, self._jobs = context.Pipe(duplex=False)
+        self._results, result_writer = context.Pipe(duplex=False)
+        with contextlib.suppress(OSError, AttributeError):
+            fcntl.fcntl(self._jobs.fileno(), PIPE_SETSIZE, PIPE_BYTES)
+        self._process = context.Process(target=_serve, args=(self.worker, job_reader,
+                                                             result_writer),
                                         name='online_calibration', daemon=True)
-        self._process.start()
+        # The child must not re-run the host's main script (spawn does, to find what the
+        # arguments need: an unguarded script would recurse, a guarded one costs its imports);
+        # the worker needs only this package: hide __main__ while the process is started.
+        main = sys.modules.get('__main__')
+        sys.modules['__main__'] = types.ModuleType('__main__')
+        try:
+            self._process.start()
+        finally:
+            if main is not None:
+                sys.modules['__main__'] = main
+        job_reader.close()
+        result_writer.close()
         self._finalizer = weakref.finalize(self, _stop, self._process, self._jobs,
                                            self._results)
         kind, *_ = self._receive(START_TIMEOUT)
@@ -154,7 +187,8 @@ class OnlineCalibration:
         """Queue a job for the worker (not waiting); return its id."""
         self._jobs_sent += 1
         if self._process is not None:
-            self._jobs.put((self._jobs_sent, *job))
+            with contextlib.suppress(OSError):   # the worker is gone: its next answer says so
+                self._jobs.send((self._jobs_sent, *job))
         return self._jobs_sent
 
     def _receive(self, timeout: float | None = None) -> tuple:
@@ -163,8 +197,11 @@ class OnlineCalibration:
         waited = 0.0
         while process is not None:
             try:
-                return self._results.get(timeout=1.0)
-            except queue.Empty:
+                if self._results.poll(1.0):
+                    return self._results.recv()
+            except (EOFError, OSError):
+                return ('dead', f'the worker process ended (exit code {process.exitcode})')
+            else:
                 waited += 1.0
                 if not process.is_alive():
                     return ('dead', f'the worker process ended (exit code {process.exitcode})')
@@ -172,10 +209,20 @@ class OnlineCalibration:
                     return ('dead', f'the worker process did not answer in {timeout:g} s')
         return ('dead', 'the worker process is stopped')
 
+    def _ready(self, job: int) -> bool:
+        """Whether the answer to job `job` is in (reading what has come, not waiting)."""
+        try:
+            while job not in self._answers and self._results.poll(0.0):
+                answer = self._results.recv()
+                self._answers[answer[1]] = answer
+        except (EOFError, OSError):
+            return True   # the worker is gone: `_answer` says so
+        return job in self._answers
+
     def _answer(self, job: int) -> tuple:
         """Wait for the answer to job `job` (answers come in order)."""
         while True:
-            answer = self._receive()
+            answer = self._answers.pop(job, None) or self._receive()
             if answer[0] == 'dead':
                 if self._process is not None:
                     self.errors.append(answer[1])
@@ -235,8 +282,10 @@ class OnlineCalibration:
             self._next_refit = stamp + self.period
         elif stamp >= self._next_refit and self._pending is None:
             self._next_refit = stamp + self.period
-            self._pending = (stamp + APPLY_DELAY, self._send('refit', self._model))
-        if self._pending is not None and stamp >= self._pending[0]:
+            self._pending = (stamp + APPLY_AFTER * self.period,
+                             self._send('refit', self._model, time.monotonic()))
+        if self._pending is not None and stamp >= self._pending[0] and (
+                self.wait_for_refits or self._ready(self._pending[1])):
             job = self._pending[1]
             self._pending = None
             self._apply(job)
@@ -261,7 +310,7 @@ class OnlineCalibration:
         self.handed_contact += int(near.sum())
         if contact[:CHUNK].any():
             self._last_contact = float(t[contact[:CHUNK]][-1])
-        self._send('rows', chunk, near)
+        self._send('rows', _pack(chunk), near)
 
     def _apply(self, job: int) -> None:
         """Take a refit's result (waiting for it): switch the model only to an accepted fit."""
@@ -344,6 +393,30 @@ class OnlineCalibration:
             self._finalizer()
 
 
+def _merged(blocks: list[_Block]) -> _Block:
+    """The sum of blocks' normal equations (one block)."""
+    total = blocks[0]
+    for block in blocks[1:]:
+        total = total.merge(block)
+    return total
+
+
+def _pack(rows: list[tuple]) -> tuple:
+    """A chunk of sample rows as arrays (one pickle of a few arrays, not of 50 tuples)."""
+    numbers: dict[int, int] = {}
+    models: list[tuple] = []
+    index = np.empty(len(rows), dtype=np.int64)
+    for k, row in enumerate(rows):
+        model = row[7]
+        if id(model) not in numbers:
+            numbers[id(model)] = len(models)
+            models.append(model)
+        index[k] = numbers[id(model)]
+    return (np.array([r[0] for r in rows]), np.array([r[1] for r in rows]),
+            np.array([r[2] for r in rows]), np.array([r[3] for r in rows]),
+            np.array([r[5] for r in rows]), np.array([r[6] for r in rows]), models, index)
+
+
 class _Worker:
     """The worker's state and work: equations, window and refits (run in the process)."""
 
@@ -374,9 +447,19 @@ class _Worker:
         self._last_stamp: float | None = None
         self._free_history: deque[_WindowBlock] = deque(maxlen=FREE_HISTORY)
 
-    def _guarded(self, rows: list[tuple], near: np.ndarray) -> None:
+    def warm_up(self) -> None:
+        """Load the compiled kernels the work uses (before the first sample, not at it)."""
+        n = self.n
+        q = np.zeros((1, n))
+        self.regressor(q, q, q)
+        self.regressor.shapes(q)
+        self.model.jacobian(q)
+        with contextlib.suppress(Exception):
+            self._mass_matrices(np.zeros(self.p))
+
+    def _guarded(self, chunk: tuple, near: np.ndarray) -> None:
         try:
-            self._process(rows, near)
+            self._process(chunk, near)
         except Exception as exc:   # kept for the report; the model is untouched
             self.errors.append(f'{type(exc).__name__}: {exc}')
             self._ly = None
@@ -398,15 +481,10 @@ class _Worker:
         target[near] = np.einsum('kij,kj->ki', proj, target[near])
         return ly, target
 
-    def _process(self, rows: list[tuple], near: np.ndarray) -> None:
-        """Regressor, filters, projection and normal equations of a chunk of rows."""
-        stamps = np.array([r[0] for r in rows])
-        q = np.array([r[1] for r in rows])
-        qd = np.array([r[2] for r in rows])
-        raw = np.array([r[3] for r in rows])
-        fresh = np.array([r[5] for r in rows])
-        usable = np.array([r[6] for r in rows])
-        count = len(rows)
+    def _process(self, chunk: tuple, near: np.ndarray) -> None:
+        """Regressor, filters, projection and normal equations of a chunk (`_pack`)."""
+        stamps, q, qd, raw, fresh, usable, model_list, model_index = chunk
+        count = stamps.shape[0]
         # Backward-difference acceleration and the low-pass, restarted where the estimator's
         # filters restarted (at rest: qdd = 0, the filter primed by its first input).
         prev = np.empty_like(qd)
@@ -433,12 +511,11 @@ class _Worker:
         self._ly = tuple(states)
         # The nominal residual r = raw - L[Y theta_used] (the model in effect at each row).
         target = -raw
-        models = [r[7] for r in rows]
-        for model in {id(m): m for m in models}.values():
+        for number, model in enumerate(model_list):
             theta, pair = model
             if pair < 0 or not theta.any():
                 continue
-            rows_m = np.array([m is model for m in models])
+            rows_m = model_index == number
             target[rows_m] += np.einsum('kip,p->ki',
                                         self.regressor.select(out[rows_m], pair), theta)
         keep = usable
@@ -496,15 +573,17 @@ class _Worker:
         acc.add(ly[:, :, :p], target, ly[:, :, p:] if self.extra else None)
 
     def _held_error(self, held: list[_WindowBlock], theta: np.ndarray,
-                    pair: tuple[float, float] | int | None) -> float:
-        """Joint-weighted squared error of a model on held-out free blocks (normal equations).
+                    pair: tuple[float, float] | int | None) -> np.ndarray:
+        """Joint-weighted squared error of a model on each held-out free block (normal eqs.).
 
         pair: the friction pair theta is meant for (or its index; -1 / None: the regressor's
-        own columns). Joints are weighted by the inverse of their nominal mean square.
+        own columns). Joints are weighted by the inverse of their nominal mean square over
+        all the held-out blocks.
         """
         pairs = self.regressor.friction_pairs
         index = pairs.index(pair) if isinstance(pair, tuple) and pair in pairs else pair
         total = None
+        values = []
         for b in held:
             block = b.free_block
             if self.extra and isinstance(index, int) and index >= 0:
@@ -514,10 +593,10 @@ class _Worker:
                 block = _Block(block.normal[:, :p, :p], block.rhs[:, :p], block.square,
                                block.count)
             total = block if total is None else total.merge(block)
+            values.append(block.square - 2.0 * block.rhs @ theta
+                          + np.einsum('p,ipq,q->i', theta, block.normal, theta))
         weights = 1.0 / np.maximum(total.square, 1e-12)
-        value = (total.square - 2.0 * total.rhs @ theta
-                 + np.einsum('p,ipq,q->i', theta, total.normal, theta))
-        return float(weights @ value)
+        return np.array(values) @ weights
 
     def _mass_matrices(self, theta: np.ndarray) -> np.ndarray:
         """The calibrated M(q) at the check configurations (the estimator's, own regressor)."""
@@ -548,9 +627,16 @@ class _Worker:
         if len(blocks) < 3:
             return OnlineResult(None, None, None, '', samples, free)
         fit = CalibrationFit(self.regressor, self.n, self.ridge, self._mass_matrices)
-        fit.blocks = [b.block for b in blocks]
+        # Consecutive window blocks merged into at most FIT_BLOCKS cross-validation blocks: the
+        # fit's cost grows with their number (80 blocks of a 20 s window: 1.2 s of CPU per
+        # refit, more than the period; 20: 0.48 s; 10: see docs/calibration.md).
+        group = -(-len(blocks) // FIT_BLOCKS)
+        fit.blocks = [_merged([b.block for b in blocks[k:k + group]])
+                      for k in range(0, len(blocks), group)]
         fit.count = samples
-        score = [b.free_block for b in blocks if b.free_block.count]
+        score = [_merged(part) for part in (
+            [b.free_block for b in blocks[k:k + group] if b.free_block.count]
+            for k in range(0, len(blocks), group)) if part]
         if len(score) >= 3:   # the prior weight and the friction shape: by the free samples
             fit.score_blocks = score
         theta = fit.solve()
@@ -561,13 +647,19 @@ class _Worker:
                                 samples, free, report)
         pair = tuple(fit.selected) if fit.selected is not None else None
         if held:
-            new = self._held_error(held, theta, pair)
-            old = self._held_error(held, *current)
-            if not new <= old:
+            # No worse than the current model within the sampling error of the difference
+            # (HELD_TOLERANCE standard errors, from its spread over the held-out blocks).
+            errors_new = self._held_error(held, theta, pair)
+            errors_old = self._held_error(held, *current)
+            diff = errors_new - errors_old
+            new, old = errors_new.sum(), errors_old.sum()
+            noise = (HELD_TOLERANCE * math.sqrt(diff.size * float(np.var(diff, ddof=1)))
+                     if diff.size > 1 else 0.0)
+            if not diff.sum() <= noise:
                 return OnlineResult(None, None, None, (
                     f'online calibration: the new fit predicts the newest free samples worse '
-                    f'than the current model ({new:.3g} > {old:.3g}): kept'), samples, free,
-                    report)
+                    f'than the current model ({new:.3g} > {old:.3g} + {noise:.2g}): kept'),
+                    samples, free, report)
         tare = None
         # The tare of the new model: on the window's free samples, or, with too few, on the
         # most recent free samples seen before it (at least the start-up tare's).
@@ -592,48 +684,59 @@ class _Worker:
 def _serve(worker: _Worker, jobs: Any, results: Any) -> None:
     """The worker process: take jobs in order until None (or the parent is gone)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # a Ctrl-C stops the parent, which stops us
-    results.put(('ready', 0, None, ()))
+    if WORKER_NICE:   # yield the CPU to the sample path
+        with contextlib.suppress(OSError):
+            os.nice(WORKER_NICE)
+    worker.warm_up()
+    results.send(('ready', 0, None, ()))
     parent = multiprocessing.parent_process()
+    busy = 0.0
     while True:
         try:
-            job = jobs.get(timeout=1.0)
-        except queue.Empty:
-            if parent is not None and not parent.is_alive():
-                return
-            continue
+            if not jobs.poll(1.0):
+                if parent is not None and not parent.is_alive():
+                    return
+                continue
+            job = jobs.recv()
+        except (EOFError, OSError):   # the parent closed its end, or is gone
+            return
         if job is None:
             return
         number, kind, *args = job
+        began = time.monotonic()
         if kind == 'rows':
             worker._guarded(*args)
+            busy += time.monotonic() - began
         elif kind == 'set':
             setattr(worker, *args)
         elif kind == 'refit':
+            model, queued = args
             try:
-                result = worker._refit(*args)
+                result = worker._refit(model)
             except Exception as exc:   # the last good model stays; say why
                 result = OnlineResult(None, None, None,
                                       f'online calibration failed: {type(exc).__name__}: {exc}')
+            result.stats.update(refit_seconds=time.monotonic() - began, rows_seconds=busy,
+                                started_late=began - queued)
+            busy = 0.0
             try:
-                results.put(('refit', number, result, tuple(worker.errors)))
+                results.send(('refit', number, result, tuple(worker.errors)))
             except Exception:   # pragma: no cover - an unpicklable report: drop it
                 result.report = None
-                results.put(('refit', number, result, tuple(worker.errors)))
+                results.send(('refit', number, result, tuple(worker.errors)))
         else:   # 'sync'
-            results.put((kind, number, None, tuple(worker.errors)))
+            results.send((kind, number, None, tuple(worker.errors)))
 
 
 def _stop(process: Any, jobs: Any, results: Any) -> None:
     """Stop a worker process: orderly (after its jobs), else terminate it; free the queues."""
-    try:
+    with contextlib.suppress(OSError, ValueError):   # already gone
         if process.is_alive():
-            jobs.put(None)
+            jobs.send(None)
+    with contextlib.suppress(OSError, ValueError, AssertionError):
+        process.join(STOP_TIMEOUT)
+        if process.is_alive():
+            process.terminate()
             process.join(STOP_TIMEOUT)
-            if process.is_alive():
-                process.terminate()
-                process.join(STOP_TIMEOUT)
-    except (OSError, ValueError, AssertionError):   # already gone / closed
-        pass
-    for q in (jobs, results):
-        q.close()
-        q.cancel_join_thread()
+    for end in (jobs, results):
+        end.close()

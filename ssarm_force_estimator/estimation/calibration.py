@@ -66,12 +66,20 @@ HEAD_SAMPLES = 16   # the window's length in samples: from the median step of th
 # the pair (v_c, v_s >= v_c) whose cross-validated residual is least (calibration_friction_
 # velocities; the configured pair always competes).
 FRICTION_VELOCITIES = (0.0025, 0.005, 0.01, 0.02, 0.05)
-# A joint's equation is fitted only while the joint slides: |L[tanh(qd / v)]| >= SLIDING, v the
-# smallest Coulomb velocity (candidate or configured), L the residual's low-pass, i.e. it has
-# moved faster than ~1.5 v over the filter's memory. Near a velocity reversal the friction is
-# not the static curve (pre-sliding, a joint held by stiction, friction lagging the velocity):
-# fitted there the Stribeck term came out narrow and 1.6-2.3x too high (docs/calibration.md).
-SLIDING = 0.9
+# Velocity reversals are left out of the fit: joint i's equation is dropped where it does not
+# slide, |L[tanh(qd_i / v)]| < SLIDING (v the smallest Coulomb velocity, candidate or
+# configured; L the residual's low-pass: it moved faster than ~1.5 v over the filter's memory),
+# if it slid within the last REVERSAL s. Near a reversal the friction is not the static curve
+# (pre-sliding, a joint held by stiction, friction lagging the velocity): fitted there the
+# Stribeck term came out narrow and 1.6-2.3x too high (LuGre; docs/calibration.md). A joint
+# at rest for longer (one that hardly moves) keeps its equations: they carry the gravity and
+# offsets; dropped, a nearly still wrist joint cost the xArm6 2.0 -> 7.1 %.
+# OFF (0.0) by default: with 0.9 cases B / D get the simulator's stiction and Stribeck
+# velocity, but Table 2's B / D and the 1 s start-up fits lose (docs/calibration.md, "Friction
+# near velocity reversals"): the kalman's stiction weight exp(-(qd / v_s)^2) then needs the
+# stick velocity scale, not the Stribeck velocity (kalman.py / contact.py, not changed here).
+SLIDING = 0.0
+REVERSAL = 0.5
 
 
 class Regressor:
@@ -377,6 +385,8 @@ class CalibrationFit:
         self._pending: list[np.ndarray] | None = None   # the partial window: [y, r, weight]
         self._position = 0                            # samples of the partial window
         self._head: list[tuple] = []                  # the first samples, before the length
+        self._clock = 0.0                             # s of samples added (the steps summed)
+        self._last_slide: np.ndarray | None = None    # per joint: when it last slid (s)
         # Hook (online calibration): the blocks whose h-block cross-validated error chooses
         # the prior weight and the friction shape (None: `blocks`); the solve uses `blocks`.
         self.score_blocks: list[_Block] | None = None
@@ -398,7 +408,7 @@ class CalibrationFit:
         self.count += count
         if self.size == 0 or count == 0:
             return
-        keep = self._sliding(regressor, shapes)
+        keep = None if dt is None else self._sliding(regressor, shapes, dt)
         if self.extra:
             regressor = np.concatenate([regressor, shapes], axis=-1)
         if keep is not None:   # a zero row is the valid equation 0 = 0 (averages stay valid)
@@ -416,15 +426,17 @@ class CalibrationFit:
             return
         self._add_windowed(regressor, target)
 
-    def _sliding(self, regressor: np.ndarray, shapes: np.ndarray | None
+    def _sliding(self, regressor: np.ndarray, shapes: np.ndarray | None, dt: np.ndarray
                  ) -> np.ndarray | None:
-        """Return where (N, n) joint i slides, |L[tanh(qd_i / v)]| >= SLIDING (None: all).
+        """Return the equations (N, n) kept: not within a velocity reversal (None: all).
 
-        From the low-passed Coulomb column of the smallest Coulomb velocity v (a candidate's,
-        else the configured one). Without a Coulomb term every equation is kept.
+        Joint i slides where |L[tanh(qd_i / v)]| >= SLIDING, from the low-passed Coulomb column
+        of the smallest Coulomb velocity v (a candidate's, else the configured one); a sample
+        where it does not is dropped if it slid within the last REVERSAL s (stamp time summed
+        from dt, carried between calls). Without a Coulomb term every equation is kept.
         """
         reg = self.regressor
-        if reg is None or 'coulomb' not in reg.terms:
+        if reg is None or 'coulomb' not in reg.terms or SLIDING <= 0.0:
             return None
         if self.extra and reg._coulombs[0] <= reg.coulomb_velocity:
             sign = shapes[..., 0]   # the candidates' Coulomb columns: the smallest v_c first
@@ -432,7 +444,18 @@ class CalibrationFit:
             start = reg.slices()['coulomb'].start
             joints = np.arange(self.n)
             sign = regressor[:, joints, start + joints]
-        keep = np.abs(sign) >= SLIDING
+        sliding = np.abs(sign) >= SLIDING
+        times = self._clock + np.cumsum(np.asarray(dt, dtype=float))
+        self._clock = float(times[-1]) if times.size else self._clock
+        if self._last_slide is None and times.size:   # a start from rest is a break-away
+            self._last_slide = np.full(self.n, times[0])
+        if self._last_slide is None:
+            return None
+        last = np.maximum.accumulate(np.where(sliding, times[:, None], -np.inf), axis=0)
+        last = np.maximum(last, self._last_slide)
+        if times.size:
+            self._last_slide = last[-1].copy()
+        keep = sliding | (times[:, None] - last > REVERSAL)
         return None if keep.all() else keep
 
     def _start_windows(self) -> None:

@@ -250,25 +250,30 @@ def test_friction_near_a_velocity_reversal_does_not_bias_the_stribeck_term(nomin
                                                                            monkeypatch):
     # Near a reversal the friction is not the static curve: a joint in pre-sliding or held by
     # stiction still carries the friction of its previous direction (LuGre's bristles). Those
-    # samples (|qd| < 0.003 rad/s here) are left out of the fit (calibration.SLIDING), so the
-    # Stribeck term is the sliding data's; fitted on them it is not.
+    # samples (|qd| < 0.003 rad/s here, each shorter than calibration.REVERSAL) are left out of
+    # the fit (calibration.SLIDING), so the Stribeck term is the sliding data's; fitted on them
+    # it is not.
     from ssarm_force_estimator.estimation import calibration
 
-    if not sliding:
-        monkeypatch.setattr(calibration, 'SLIDING', 0.0)   # every sample fitted (before)
+    # Off by default (calibration.SLIDING = 0: every sample fitted); 0.9 leaves reversals out.
+    monkeypatch.setattr(calibration, 'SLIDING', 0.9 if sliding else 0.0)
     reg = Regressor(nominal, ('offset', 'viscous', 'coulomb', 'stribeck'), 0.01, 0.05,
                     friction_velocities=(0.0025, 0.005, 0.01, 0.02, 0.05))
     rng = np.random.default_rng(4)
     qd = np.concatenate([rng.uniform(-0.5, 0.5, (2000, 4)), rng.uniform(-0.05, 0.05, (2000, 4)),
                          rng.uniform(-0.003, 0.003, (1000, 4))])
     q = np.zeros_like(qd)
+    order = rng.permutation(len(qd))       # the held samples spread between sliding ones
+    qd = qd[order]
+    held = np.abs(qd) < 0.003
     sign = np.sign(qd)
     friction = 0.5 * sign + 0.4 * sign * np.exp(-(qd / 0.02) ** 2)
-    held = np.abs(qd) < 0.003
     friction[held] = -0.9 * sign[held]     # the previous direction's friction, still held
     residual = 0.3 * qd + friction + 0.05 + rng.normal(0.0, 0.02, qd.shape)
     fit = CalibrationFit(reg, 4, 1e-8)
-    fit.add(reg(q, qd), residual, reg.shapes(qd))
+    # Equations per sample (dt given, window of one sample): the reversal test needs the steps.
+    monkeypatch.setattr(calibration, 'FIT_WINDOW', 1e-3)
+    fit.add(reg(q, qd), residual, reg.shapes(qd), np.full(len(qd), 1e-3))
     theta = fit.solve()
     where = reg.slices()
     close = (np.allclose(theta[where['coulomb']], 0.5, atol=0.03)

@@ -16,11 +16,12 @@ shape choice, M(q) check) over a sliding window of stamp time, and refits period
 Cost: the sample path only buffers the sample and runs the contact detector; the regressor,
 the projection, the normal equations and the refits run in one worker PROCESS (multiprocessing,
 'spawn' context: its own interpreter and GIL, so its Python and numpy work never holds up the
-sample path), fed with chunks of samples through a queue, in order. A refit's result is taken
+sample path), fed with chunks of samples through a pipe, in order. A refit's result is taken
 at a fixed stamp (waiting for it only if it is not done), so the estimates depend on the data
-only, not on the timing: `update_batch` == looping `update`. The process is started (and
-waited for) when the estimator is built and stopped by `close()` (also when the
-OnlineCalibration is collected, at interpreter exit, or when its parent process dies).
+only, not on the timing: `update_batch` == looping `update`; or, with `wait_for_refits` False
+(the node), at the first sample after that stamp at which it is ready, never waiting. The
+process is started (and waited for) when the estimator is built and stopped by `close()`
+(also when the OnlineCalibration is collected, at interpreter exit, or when its parent dies).
 """
 
 from __future__ import annotations
@@ -232,6 +233,7 @@ class OnlineCalibration:
             if answer[1] == job:
                 self.errors = list(answer[3])
                 return answer
+            self._answers[answer[1]] = answer   # another job's (a pending refit's): kept
 
     def configure_worker(self, name: str, value: Any) -> None:
         """Set one attribute of the worker's state in the process (tests: a picklable value)."""

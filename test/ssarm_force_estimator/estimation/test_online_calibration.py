@@ -173,6 +173,20 @@ def test_a_dead_worker_leaves_the_last_good_model_and_says_why(chain7, synth):
     assert not est.online.running
 
 
+def test_refits_taken_when_ready_do_not_wait_and_still_switch_the_model(chain7, synth):
+    data = _use(synth, chain7, synth.perturbed(chain7, 1.1, com_shift=0.01), 8.0, seed=5)
+    est = make_estimator(chain7, EstimatorConfig(**ONLINE))
+    est.online.wait_for_refits = False        # as the node
+    first = est.update_batch(data.t[:-1000], data.q[:-1000], data.qd[:-1000],
+                             data.effort[:-1000])
+    est.online.wait()                         # the worker has caught up: its answers are in
+    rest = est.update_batch(data.t[-1000:], data.q[-1000:], data.qd[-1000:],
+                            data.effort[-1000:])
+    assert est.online.refits >= 1 and est.online.accepted >= 1 and not est.online.errors
+    assert np.all(np.isfinite(first)) and np.all(np.isfinite(rest))
+    est.close()
+
+
 def test_online_settings_are_checked():
     assert EstimatorConfig(calibration='online').calibration == 'online'
     for key, value in (('online_calibration_window', 0.0), ('online_calibration_period', -1.0),

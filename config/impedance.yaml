@@ -87,7 +87,8 @@ ssarm_impedance:
     # (its std, ~/wrench_std, within std_ratio of the lowest since the approach); it holds while
     # friction makes the estimate undetermined (docs/impedance.md, "Contact model").
     contact_model:
-      enabled: true
+      enabled: false       # true needs table.stiffness within a few % of the real surface's:
+      #                      off by default (docs/impedance.md, "Contact model: off by default")
       time_constant: 2.0   # s, forgetting of the surface height average
       std_ratio: 1.03      # an estimate with a larger std ratio does not update the surface
       delay: 10            # samples the estimate lags behind the encoders (its filter)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
+import itertools
 
 import numpy as np
 import pytest
@@ -48,6 +49,12 @@ def simulate(nominal: RobotModel, true: RobotModel, t: np.ndarray, q: np.ndarray
     effort = effort + rng.normal(0.0, jts_noise, effort.shape) if jts_noise else effort
     qd_meas = qd + rng.normal(0.0, velocity_noise, qd.shape) if velocity_noise else qd
     return Data(t=t, q=q, qd=qd_meas, effort=effort, wrench=wrench)
+
+
+def in_pieces(estimator, d: Data, cuts: list[int]) -> np.ndarray:
+    """Run `estimator.update_batch` over `d` cut at `cuts`; the wrenches, concatenated."""
+    return np.concatenate([estimator.update_batch(d.t[a:b], d.q[a:b], d.qd[a:b], d.effort[a:b])
+                           for a, b in itertools.pairwise(cuts)])
 
 
 def sines(n: int, duration: float, dt: float = 1e-3, speed: float = 1.0,
@@ -106,6 +113,7 @@ class Synthetic:
     perturbed = staticmethod(perturbed)
     simulate = staticmethod(simulate)
     sines = staticmethod(sines)
+    in_pieces = staticmethod(in_pieces)
     force_profile = staticmethod(force_profile)
     chain_urdf = staticmethod(chain_urdf)
 

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
-
 import numpy as np
 import pytest
 
@@ -148,13 +146,11 @@ def test_update_equals_batch_and_fused_with_jumps(nominal, synth, components):
     assert loop.jumps >= 1
     cuts = [0, 1, 57, 300, 499, 500, 501, 760, len(d.t)]
     batch = make_estimator(nominal, config)
-    got = np.concatenate([batch.update_batch(d.t[a:b], d.q[a:b], d.qd[a:b], d.effort[a:b])
-                          for a, b in itertools.pairwise(cuts)])
+    got = synth.in_pieces(batch, d, cuts)
     assert np.allclose(got, expected, atol=1e-8, rtol=1e-8)
     general = make_estimator(nominal, config)
     general._steady_run = lambda *args: None
-    slow = np.concatenate([general.update_batch(d.t[a:b], d.q[a:b], d.qd[a:b], d.effort[a:b])
-                           for a, b in itertools.pairwise(cuts)])
+    slow = synth.in_pieces(general, d, cuts)
     assert np.allclose(got, slow, atol=1e-10, rtol=1e-10)
     assert batch.jumps == general.jumps == loop.jumps
 

@@ -45,7 +45,7 @@ from ssarm_force_estimator.node_description import PARAMETERS as DESCRIPTION_PAR
 from ssarm_force_estimator.node_description import TOPIC as DESCRIPTION_TOPIC
 from ssarm_force_estimator.node_description import RobotDescription
 from ssarm_force_estimator.node_runtime import run_node
-from ssarm_force_estimator.params_file import read_node_params
+from ssarm_force_estimator.params_file import params_files, read_node_params
 
 DESCRIPTIONS = {
     'method': 'kalman | sise | momentum_observer | paper (docs/estimator.md)',
@@ -568,19 +568,6 @@ class EstimatorNode(Node):
                             else 'tared on the last sample')
         self.get_logger().info(response.message)
         return response
-
-
-def params_files(argv: list[str]) -> list[str]:
-    """Return the `--params-file FILE` paths of the `--ros-args` sections of argv, in order."""
-    files, ros = [], False
-    for k, arg in enumerate(argv):
-        if arg == '--ros-args':
-            ros = True
-        elif arg == '--':
-            ros = False
-        elif ros and arg == '--params-file' and k + 1 < len(argv):
-            files.append(argv[k + 1])
-    return files
 
 
 def main(args: list[str] | None = None) -> int:

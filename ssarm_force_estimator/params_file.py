@@ -34,3 +34,16 @@ def read_node_params(path: str | Path, node_name: str) -> dict[str, Any]:
     if not found:
         raise ValueError(f'{path}: no "{node_name}:" or "/**:" section with ros__parameters')
     return merged
+
+
+def params_files(argv: list[str]) -> list[str]:
+    """Return the `--params-file FILE` paths of the `--ros-args` sections of argv, in order."""
+    files, ros = [], False
+    for k, arg in enumerate(argv):
+        if arg == '--ros-args':
+            ros = True
+        elif arg == '--':
+            ros = False
+        elif ros and arg == '--params-file' and k + 1 < len(argv):
+            files.append(argv[k + 1])
+    return files

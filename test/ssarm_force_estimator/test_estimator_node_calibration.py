@@ -126,7 +126,7 @@ def test_a_foreign_calibration_params_file_is_refused_naming_the_file(ros_contex
 
 
 def test_params_files_of_the_command_line():
-    from ssarm_force_estimator.estimator_node import params_files
+    from ssarm_force_estimator.params_file import params_files
 
     assert params_files(['x', '--params-file', 'no.yaml', '--ros-args', '-p', 'a:=1',
                          '--params-file', 'a.yaml', '--', 'y', '--ros-args',

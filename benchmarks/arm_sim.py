@@ -18,6 +18,7 @@ the estimator:
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 import os
 from pathlib import Path
@@ -203,6 +204,25 @@ class ArmSimulator:
         effort = effort + self.offset + rng.normal(0.0, e.jts_noise, effort.shape)
         qd_measured = qd + rng.normal(0.0, e.velocity_noise, qd.shape)
         return Run(t=t[1:], q=q, qd=qd_measured, effort=effort, wrench=wrench)
+
+
+def simulate_arm(name: str, seed: int, free: float, test: float,
+                 force: Callable[[np.ndarray], np.ndarray]) -> tuple[ArmSimulator, Run, Run]:
+    """Simulate arm `name` of ARMS with ArmError(seed=seed): (simulator, free run, test run).
+
+    The free run is `free` s of motion without force (reference seed + 10), the test run `test`
+    s (reference seed + 30) under the tip force `force(t)` (N, 3) at the sample times t. The
+    simulator is closed on return (its nominal and true models stay usable).
+    """
+    relative, base, tip = ARMS[name]
+    sim = ArmSimulator(pybullet_urdf(relative), base, tip, ArmError(seed=seed))
+    try:
+        free_run = sim.run(free, seed=seed + 10)
+        steps = round(test / sim.dt)
+        test_run = sim.run(test, seed=seed + 30, force=force(np.arange(1, steps + 1) * sim.dt))
+    finally:
+        sim.close()
+    return sim, free_run, test_run
 
 
 def scripted_force(t: np.ndarray, seed: int, peak: float = 12.0, start: float = 2.0

@@ -34,7 +34,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from arm_sim import ARMS, ArmError, ArmSimulator, pybullet_urdf, scripted_force
+from arm_sim import ARMS, pybullet_urdf, scripted_force, simulate_arm
 
 from ssarm_force_estimator.estimation import EstimatorConfig, make_estimator
 
@@ -51,6 +51,22 @@ def score(estimate: np.ndarray, truth: np.ndarray, t: np.ndarray, skip: float
     error = np.linalg.norm(estimate[rows, :3] - truth[rows, :3], axis=1)
     peak = float(np.max(np.linalg.norm(truth[rows, :3], axis=1)))
     return 100.0 * float(np.sqrt(np.mean(error ** 2))) / peak, float(error.max()), bad
+
+
+def score_cells(results: dict, conditions) -> str:
+    """Return a table row's cells: each condition's score as `pct % worst N (non-finite)`."""
+    cells = []
+    for condition in conditions:
+        pct, worst, bad = results[condition]
+        cells.append(f'{pct:7.2f} % {worst:6.2f} N ({bad})'.rjust(22))
+    return ' | '.join(cells)
+
+
+def parse_overrides(items: list[str]) -> dict:
+    """Return the estimator settings of `--set KEY=YAML` items."""
+    import yaml
+
+    return {k: yaml.safe_load(v) for k, v in (item.split('=', 1) for item in items)}
 
 
 def run_condition(model, condition: str, free, test, overrides: dict | None = None
@@ -114,21 +130,14 @@ def main(args: list[str] | None = None) -> int:
     parser.add_argument('--timing', action='store_true',
                         help='also time ssarm_calibrate on the first arm\'s free run')
     ns = parser.parse_args(args)
-    import yaml
-
-    overrides = {k: yaml.safe_load(v) for k, v in (item.split('=', 1) for item in ns.set)}
+    overrides = parse_overrides(ns.set)
     warnings.simplefilter('ignore', UserWarning)
     rows = []
     timing = None
     for name in ns.arms.split(','):
-        relative, base, tip = ARMS[name]
         started = time.perf_counter()
-        sim = ArmSimulator(pybullet_urdf(relative), base, tip, ArmError(seed=ns.seed))
-        free = sim.run(ns.free, seed=ns.seed + 10)
-        steps = round(ns.test / sim.dt)
-        force = scripted_force(np.arange(1, steps + 1) * sim.dt, ns.seed + 20)
-        test = sim.run(ns.test, seed=ns.seed + 30, force=force)
-        sim.close()
+        sim, free, test = simulate_arm(name, ns.seed, ns.free, ns.test,
+                                       lambda t: scripted_force(t, ns.seed + 20))
         if ns.timing and timing is None:
             import tempfile
 
@@ -148,11 +157,7 @@ def main(args: list[str] | None = None) -> int:
     print(header)
     print('-' * len(header))
     for name, n, results, _ in rows:
-        cells = []
-        for condition in CONDITIONS:
-            pct, worst, bad = results[condition]
-            cells.append(f'{pct:7.2f} % {worst:6.2f} N ({bad})'.rjust(22))
-        print(f'{name:<14}{n:>3} | ' + ' | '.join(cells))
+        print(f'{name:<14}{n:>3} | ' + score_cells(results, CONDITIONS))
     if timing is not None:
         name, times = timing
         print(f'\nssarm_calibrate on {name}\'s {ns.free:g} s 1 kHz free-motion bag: '

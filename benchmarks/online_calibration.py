@@ -33,8 +33,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from arm_sim import ARMS, ArmError, ArmSimulator, pybullet_urdf
-from calibration_arms import score
+from arm_sim import ARMS, simulate_arm
+from calibration_arms import parse_overrides, score, score_cells
 
 from ssarm_force_estimator.estimation import EstimatorConfig, make_estimator
 
@@ -111,21 +111,14 @@ def main(args: list[str] | None = None) -> int:
     parser.add_argument('--set', action='append', default=[], metavar='KEY=YAML',
                         help='override an estimator setting (every condition)')
     ns = parser.parse_args(args)
-    import yaml
-
-    overrides = {k: yaml.safe_load(v) for k, v in (item.split('=', 1) for item in ns.set)}
+    overrides = parse_overrides(ns.set)
     warnings.simplefilter('ignore', UserWarning)
     rows = []
     timing: dict = {}
     for name in ns.arms.split(','):
-        relative, base, tip = ARMS[name]
         started = time.perf_counter()
-        sim = ArmSimulator(pybullet_urdf(relative), base, tip, ArmError(seed=ns.seed))
-        free = sim.run(ns.free, seed=ns.seed + 10)
-        steps = round(ns.use / sim.dt)
-        force = pushes(np.arange(1, steps + 1) * sim.dt, ns.seed + 40)
-        use = sim.run(ns.use, seed=ns.seed + 30, force=force)
-        sim.close()
+        sim, free, use = simulate_arm(name, ns.seed, ns.free, ns.use,
+                                      lambda t: pushes(t, ns.seed + 40))
         print(f'{name}: simulated {ns.free:g} + {ns.use:g} s in '
               f'{time.perf_counter() - started:.1f} s', file=sys.stderr)
         model = sim.nominal
@@ -171,12 +164,8 @@ def main(args: list[str] | None = None) -> int:
     print(header)
     print('-' * len(header))
     for name, n, results, _, extra in rows:
-        cells = []
-        for condition in CONDITIONS:
-            pct, worst, bad = results[condition]
-            cells.append(f'{pct:7.2f} % {worst:6.2f} N ({bad})'.rjust(22))
         ratio = results['online'][0] / results['calibrated'][0]
-        print(f'{name:<14}{n:>3} | ' + ' | '.join(cells) + f' | {ratio:12.2f}x'
+        print(f'{name:<14}{n:>3} | ' + score_cells(results, CONDITIONS) + f' | {ratio:12.2f}x'
               f' | {100 * extra.get("contact", 0.0):6.1f}%'
               f' | {extra.get("accepted", 0):>3}/{extra.get("refits", 0):<3}  ')
         if extra.get('message') or extra.get('errors'):

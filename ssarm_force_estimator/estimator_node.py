@@ -70,6 +70,8 @@ DESCRIPTIONS = {
                        'Coulomb + Stribeck)',
     'stiction_memory': 'a stuck joint\'s friction as one unknown while it sticks (variance '
                        'growing with the stuck time) rather than a fresh draw per sample',
+    'stick_velocity': 'velocity scale of sticking, rad/s: the stiction band weighs '
+                      'exp(-(qd / stick_velocity)^2) (0: from the calibrated friction model)',
     'uncertain_force_std': 'flag poorly_determined (~/status WARN) while the estimate\'s std, '
                            'sqrt of its covariance trace, exceeds this, N',
     'jump_detection': 'a normalised innovation above the chi-square quantile of '
@@ -141,6 +143,7 @@ RANGES = {'cutoff': (0.01, 1000.0), 'singular_threshold': (1e-6, 10.0),
           'transient_uncertainty': (0.0, 10.0)}
 STATUS_PERIOD = 0.1      # s of stamp time between ~/status messages
 CONTACT_PERIOD = 0.1     # s of stamp time between ~/contact messages without a change
+STD_CHECK_PERIOD = 0.1   # s of wall time between counts of ~/wrench_std's subscribers
 WARN_PERIOD = 2.0        # s between repeated warnings of one kind
 QUEUE_DEPTH = 1000       # samples of /joint_states queued while a callback runs (1 s at 1 kHz)
 
@@ -229,7 +232,11 @@ class EstimatorNode(Node):
         # The standard deviation of every estimated component (the diagonal of its covariance,
         # 0 for the others), stamped like the estimate and published just before it: what a
         # controller needs to tell a well-determined estimate from one friction may hide.
+        # Computed and published only while it has a subscriber (counted every STD_CHECK_PERIOD
+        # of wall time, not every sample: a new subscriber gets it within that period).
         self._std_pub = self.create_publisher(WrenchStamped, '~/wrench_std', QUEUE_DEPTH)
+        self._std_wanted = False
+        self._std_check = -math.inf   # perf_counter time of the next subscriber count
         # The external joint torques (effort; position and velocity: the input's) of every
         # sample, and contact on every change and every CONTACT_PERIOD of stamp time.
         self._torque_pub = self.create_publisher(JointState, '~/external_joint_torques',
@@ -423,8 +430,12 @@ class EstimatorNode(Node):
         if not all(map(math.isfinite, wrench)):
             return self._skip('nonfinite', 'non-finite estimate not published (estimator reset)',
                               reset=True)
-        std = np.sqrt(np.maximum(np.diagonal(estimate.covariance), 0.0)).tolist()
-        self._std_pub.publish(self._encoder.encode(sec, nanosec, std))
+        if started >= self._std_check:
+            self._std_check = started + STD_CHECK_PERIOD
+            self._std_wanted = self._std_pub.get_subscription_count() > 0
+        if self._std_wanted:
+            std = np.sqrt(np.maximum(np.diagonal(estimate.covariance), 0.0)).tolist()
+            self._std_pub.publish(self._encoder.encode(sec, nanosec, std))
         self._pub.publish(self._encoder.encode(sec, nanosec, wrench))
         self.published += 1
         self._publish_contact(stamp, sec, nanosec, estimate, wrench, position, velocity)

@@ -116,6 +116,7 @@ def main() -> None:
         estimator.set_calibrating(False)
         thresholds = torque_thresholds(config, model.n)
         band = stiction_band(estimator)
+        stick = getattr(estimator, 'stick_velocity', lambda: float('nan'))()
 
         free = simulate(case, BUILTIN['free'], ns.duration + SETTLE, 2)
         flags = detect(estimator, config, free)
@@ -147,7 +148,8 @@ def main() -> None:
         within = int(np.sum(lat <= GOAL_LATENCY * 1e3))
         if late:
             print(f'case {case.upper()}: pushes missed or over 20 ms: {"; ".join(late)}')
-        rows.append((case.upper(), thresholds, band, false_free, share_free, len(lat), missed,
+        rows.append((case.upper(), thresholds, band, stick, false_free, share_free, len(lat),
+                     missed,
                      float(np.median(lat)) if lat.size else float('nan'),
                      float(np.percentile(lat, 95)) if lat.size else float('nan'),
                      float(lat.max()) if lat.size else float('nan'), within, false_push,
@@ -156,14 +158,16 @@ def main() -> None:
     print(f'\nContact detection: {PUSH_FORCE:g} N pushes on {PUSH_LINK} ({ns.pushes}), '
           f'{ns.duration:g} s of free motion; force threshold {config.contact_force_threshold} '
           f'N, release {config.contact_release}, min duration {config.contact_min_duration} s')
-    print('| case | joint thresholds N m | stiction band N m | false contacts, free '
+    print('| case | joint thresholds N m | stiction band N m | stick velocity rad/s | '
+          'false contacts, free '
           f'{ns.duration:g} s | time in contact, free | pushes detected | missed | latency '
           'median ms | p95 ms | max ms | within 20 ms | false contacts between pushes | run s |')
-    print('|---|---|---|---|---|---|---|---|---|---|---|---|---|')
-    for (case, thresholds, band, false_free, share, detected, missed, median, p95, worst,
+    print('|---|---|---|---|---|---|---|---|---|---|---|---|---|---|')
+    for (case, thresholds, band, stick, false_free, share, detected, missed, median, p95, worst,
          within, false_push, seconds) in rows:
         print(f'| {case} | {np.array2string(thresholds, precision=2)} | '
-              f'{np.array2string(band, precision=2)} | {false_free} | {share:.2f} % | '
+              f'{np.array2string(band, precision=2)} | {stick:.4g} | {false_free} | '
+              f'{share:.2f} % | '
               f'{detected}/{detected + missed} | {missed} | {median:.1f} | {p95:.1f} | '
               f'{worst:.1f} | {within}/{detected + missed} | {false_push} | {seconds:.0f} |')
 

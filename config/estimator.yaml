@@ -37,6 +37,9 @@ ssarm_estimator:
     #                              is reported poorly determined instead of following the
     #                              holding torque; false: a fresh draw per sample (more accurate
     #                              on the benchmark, docs/estimator.md 2c)
+    stick_velocity: 0.0          # rad/s: a joint slower than this may stick (the band's weight
+    #                              exp(-(qd / stick_velocity)^2)); 0: from the calibrated
+    #                              friction model (docs/estimator.md 2c)
     uncertain_force_std: 1.0     # N: flag poorly_determined (~/status WARN) above this std
     # A step of the wrench (contact made or broken) shows as an innovation the model's noise
     # does not explain: above the chi-square(n) quantile of jump_false_alarm the force prior

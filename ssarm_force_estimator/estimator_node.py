@@ -259,6 +259,12 @@ class EstimatorNode(Node):
         self._sub = self.create_subscription(JointState, self.config.input_topic,
                                              self._on_joint_state, qos, raw=True)
         self._tare_srv = self.create_service(Trigger, '~/tare', self._on_tare)
+        # A stamped tare (docs/ros.md "Tare"): over the tare_duration of samples from the
+        # header's stamp (the requester's still pause), whenever the request arrives.
+        self._tare_due: float | None = None   # that window's start, while not yet reached
+        self._tare_from_sub = self.create_subscription(
+            Header, '~/tare_from', self._on_tare_from,
+            QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
         self._save_srv = self.create_service(Trigger, '~/save_calibration',
                                              self._on_save_calibration)
         self._frame_id = (self.config.base_link if self.config.frame == 'base'
@@ -414,6 +420,9 @@ class EstimatorNode(Node):
             position, velocity, effort = position[index], velocity[index], effort[index]
         estimator = self.estimator
         previous = estimator.stamp
+        if self._tare_due is not None and stamp >= self._tare_due:
+            self._tare_due = None   # the stamped window begins with this sample
+            self._tare()
         try:
             estimate = estimator.update(stamp, position, velocity, effort)
         except ValueError as exc:
@@ -421,6 +430,7 @@ class EstimatorNode(Node):
         self._sample_stamp = (sec, nanosec)
         flags = estimate.flags
         if 'reset' in flags:
+            self._tare_due = None   # a window of the old time line
             self.get_logger().warning(
                 f'stamp went back from {previous:.6f} to {stamp:.6f} s: estimator reset')
         elif 'gap' in flags:
@@ -571,14 +581,43 @@ class EstimatorNode(Node):
             response.success = False
             response.message = f'no arm model yet (waiting for {DESCRIPTION_TOPIC})'
             return response
-        self.estimator.tare()
-        self._event('tare')
+        self._tare()
         response.success = True
         duration = self.config.tare_duration
         response.message = (f'tare over the next {duration} s' if duration > 0
                             else 'tared on the last sample')
         self.get_logger().info(response.message)
         return response
+
+    def _tare(self) -> None:
+        """Tare from the next sample on (the event stamped with the last one taken)."""
+        self.estimator.tare()
+        self._event('tare')
+
+    def _on_tare_from(self, msg: Header) -> None:
+        """~/tare_from: tare over the tare_duration of samples from msg.stamp on.
+
+        Not reached yet: taken from the first sample stamped msg.stamp or later. Within that
+        window: from the next sample (the window as late as the request, less than one
+        tare_duration). Past it: refused, the zero kept (the samples since may be in contact).
+        """
+        start = msg.stamp.sec + 1e-9 * msg.stamp.nanosec
+        if self.estimator is None:
+            return self._warn('tare', f'tare from {start:.3f} s not taken: no arm model yet')
+        last = self.estimator.stamp
+        if last is None or last < start:
+            self._tare_due = start
+            self.get_logger().info(f'tare over the samples from {start:.3f} s')
+        elif last < start + self.config.tare_duration:
+            self._tare_due = None
+            self._tare()
+            self.get_logger().info(f'tare from {start:.3f} s: from the sample after '
+                                   f'{last:.3f} s')
+        else:
+            self._warn('tare_late', f'tare from {start:.3f} s not taken: it came after the '
+                       f'sample of {last:.3f} s, past its tare_duration (the estimate keeps '
+                       f'its zero)')
+        return None
 
 
 def main(args: list[str] | None = None) -> int:

@@ -45,6 +45,9 @@ class EstimatorConfig:
     stiction_uncertainty: bool = True
     stiction_torque: tuple[float, ...] = ()
     stiction_memory: bool = False
+    # rad/s: the velocity scale of sticking, the stiction band's weight exp(-(qd / v)^2)
+    # (kalman, contact.py); 0: from the friction model and the velocity noise (kalman.py).
+    stick_velocity: float = 0.0
     uncertain_force_std: float = 1.0
     # kalman: a step of the wrench (contact made or broken) detected from the innovation.
     jump_detection: bool = True
@@ -127,6 +130,10 @@ class EstimatorConfig:
             raise ValueError(f'calibration_friction_velocities must be positive finite numbers '
                              f'(rad/s; empty: keep coulomb_velocity / stribeck_velocity), got '
                              f'{list(self.calibration_friction_velocities)}')
+        if not (math.isfinite(self.stick_velocity) and self.stick_velocity >= 0.0):
+            raise ValueError(f'stick_velocity must be a non-negative finite number (rad/s; 0: '
+                             f'from the friction model and the velocity noise), got '
+                             f'{self.stick_velocity}')
         _one_of('frame', self.frame, FRAMES)
         if not (math.isfinite(self.jump_false_alarm) and 0.0 < self.jump_false_alarm < 1.0):
             raise ValueError(f'jump_false_alarm must be a probability in (0, 1) (per sample), '

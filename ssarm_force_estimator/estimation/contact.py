@@ -10,12 +10,12 @@ Joint thresholds (docs/ros.md): given in N m, or by default `noise_multiple` sta
 deviations of the residual noise the estimator's own noise model predicts: the joint torque
 sensor noise plus the unexplained torque, r_v + disturbance_variance, through the residual's
 low-pass. On top of that, two model uncertainties that vary with the motion:
-- Stiction: a joint slower than the Stribeck velocity may stick: its friction is then anything
+- Stiction: a joint slower than the stick velocity may stick: its friction is then anything
   within +- its stiction band (the kalman's stiction model, `stiction_torque` or the calibrated
-  Coulomb + Stribeck terms), added as band x L[exp(-(qd / stribeck_velocity)^2)]: the weight
-  the kalman gives it, with the Stribeck velocity of the estimator's friction model (the one its
-  calibration chose), through the residual's own low-pass L (the residual sees the friction
-  error through L, so the bound must be delayed alike).
+  Coulomb + Stribeck terms), added as band x L[exp(-(qd / stick_velocity)^2)]: the weight the
+  kalman gives it, on the kalman's velocity scale of sticking (`stick_velocity`, by default
+  twice the Coulomb velocity its calibration chose), through the residual's own low-pass L (the
+  residual sees the friction error through L, so the bound must be delayed alike).
 - Inertia: the residual subtracts the model's inertial torque M(q) qdd, right only as far as M
   is. With a relative inertia error `inertia_error` (-e M <= dM <= e M), joint i's error
   |dM_i. a| is at most e sqrt(M_ii) sqrt(a^T M a) (Cauchy-Schwarz in the M metric); M is
@@ -53,6 +53,7 @@ import numpy as np
 from ssarm_force_estimator.estimation.calibration import check_configurations
 from ssarm_force_estimator.estimation.config import EstimatorConfig, joint_vector
 from ssarm_force_estimator.estimation.filters import lowpass_alpha, lowpass_noise_factor
+from ssarm_force_estimator.estimation.kalman import stick_velocity_of
 
 NOMINAL_DT = 1e-3   # s: the sample time the noise variances refer to (as the estimator's)
 
@@ -137,7 +138,7 @@ class ContactDetector:
 
     def __init__(self, force_threshold: float, torque_thresholds: Sequence[float],
                  release: float = 0.5, min_duration: float = 0.0,
-                 stiction: Sequence[float] | None = None, stribeck_velocity: float = 0.05,
+                 stiction: Sequence[float] | None = None, stick_velocity: float = 0.005,
                  inertia: Sequence[float] | None = None, inertia_error: float = 0.0,
                  cutoff: float = 40.0, filter_order: int = 2, max_gap: float = 0.1,
                  cusum: bool = False, noise_std: Sequence[float] | None = None,
@@ -172,10 +173,10 @@ class ContactDetector:
         self.release = float(release)
         self.min_duration = float(min_duration)
         self.stiction = tuple(band)
-        if not (math.isfinite(stribeck_velocity) and stribeck_velocity > 0.0):
-            raise ValueError(f'stribeck_velocity must be a positive number, got '
-                             f'{stribeck_velocity}')
-        self.stribeck_velocity = float(stribeck_velocity)
+        if not (math.isfinite(stick_velocity) and stick_velocity > 0.0):
+            raise ValueError(f'stick_velocity must be a positive number, got '
+                             f'{stick_velocity}')
+        self.stick_velocity = float(stick_velocity)
         self.inertia = tuple(mass)
         self.inertia_error = float(inertia_error)
         self.cutoff = float(cutoff)
@@ -219,7 +220,7 @@ class ContactDetector:
     def from_config(cls, config: EstimatorConfig, n: int,
                     stiction: Sequence[float] | None = None,
                     inertia: Sequence[float] | None = None,
-                    stribeck_velocity: float | None = None,
+                    stick_velocity: float | None = None,
                     noise_std: Sequence[float] | None = None,
                     velocity_noise: Sequence[float] | None = None,
                     coupling: Sequence[Sequence[float]] | None = None) -> ContactDetector:
@@ -230,7 +231,8 @@ class ContactDetector:
         """
         return cls(config.contact_force_threshold, torque_thresholds(config, n),
                    config.contact_release, config.contact_min_duration, stiction,
-                   stribeck_velocity or config.stribeck_velocity, inertia,
+                   stick_velocity or stick_velocity_of(config, config.coulomb_velocity),
+                   inertia,
                    config.contact_inertia_error, config.cutoff, config.filter_order,
                    config.max_gap, config.contact_cusum,
                    residual_noise_std(config, n, filtered=False) if noise_std is None
@@ -242,18 +244,18 @@ class ContactDetector:
     def for_estimator(cls, config: EstimatorConfig, estimator: object) -> ContactDetector:
         """The detector of `config` for an estimator: its stiction band and inertia bound.
 
-        The Stribeck velocity is the one of the estimator's friction model (its calibration's
-        regressor, which may have chosen it), else the config's. The sequential test's noise
-        levels are the config's noise settings, as the thresholds' (not what a calibration
+        The stick velocity is the estimator's (`KalmanEstimator.stick_velocity`: from its
+        calibrated friction model), else the config's. The sequential test's noise levels are
+        the config's noise settings, as the thresholds' (not what a calibration
         learned: the detector stays independent of the noise learner).
         """
         coupling = (inertia_coupling(estimator)
                     if config.contact_inertia_error > 0.0 or config.contact_cusum else None)
         inertia = None if coupling is None else np.diagonal(coupling).copy()
-        regressor = getattr(estimator, 'regressor', None)
         return cls.from_config(config, estimator.n,  # type: ignore[attr-defined]
                                stiction_band(estimator), inertia,
-                               getattr(regressor, 'stribeck_velocity', None), coupling=coupling)
+                               getattr(estimator, 'stick_velocity', lambda: None)(),
+                               coupling=coupling)
 
     def reset(self) -> None:
         """Forget the state: no contact, the acceleration filter restarts."""
@@ -290,7 +292,7 @@ class ContactDetector:
     def _motion(self, stamp: float, qd: Sequence[float]) -> float:
         """Advance the filters on qd; return sqrt(sum_j m_j a_j^2) (0 without the term).
 
-        Also sets `_weight`: each joint's stiction weight exp(-(qd / stribeck_velocity)^2)
+        Also sets `_weight`: each joint's stiction weight exp(-(qd / stick_velocity)^2)
         through the residual's low-pass. The residual sees a friction error through that
         low-pass (non-negative impulse response), so band x L[w] bounds it where band x w,
         taken at the current velocity, would be ahead of the residual by the filter's delay.
@@ -298,7 +300,7 @@ class ContactDetector:
         last, prev = self._last_stamp, self._last_qd
         self._last_stamp, self._last_qd = stamp, list(qd)
         step = 0.0 if last is None else stamp - last
-        v = self.stribeck_velocity
+        v = self.stick_velocity
         exp = math.exp
         weight = [exp(-(rate / v) * (rate / v)) for rate in qd] if self._sticky else None
         if weight is not None:

@@ -42,6 +42,7 @@ from ssarm_force_estimator.estimation.projection import damping, input_matrix
 from ssarm_force_estimator.model import RobotModel
 
 NOMINAL_DT = 1e-3
+STICK_SCALE = 2.0   # stick velocity / Coulomb velocity of the friction model (stick_velocity_of)
 
 
 def chi_square_quantile(dof: int, tail: float) -> float:
@@ -70,6 +71,21 @@ def chi_square_quantile(dof: int, tail: float) -> float:
         else:
             high = mid
     return 0.5 * (low + high)
+
+
+def stick_velocity_of(config: EstimatorConfig, coulomb_velocity: float) -> float:
+    """The velocity scale of sticking, rad/s: `stick_velocity`, or if 0 derived (docs 2c).
+
+    Derived: STICK_SCALE x the Coulomb velocity v_c of the calibrated friction model, the
+    width of its smooth sign tanh(qd / v_c). Beyond 2 v_c (tanh 2 = 0.96) the model has
+    committed to the sliding direction and its Coulomb + Stribeck curve is the friction of a
+    sliding joint, however slow (the Stribeck velocity is a sliding joint's scale, not a stuck
+    one's); below it the model interpolates the sign and the joint may stick: its friction is
+    then anything within the band.
+    """
+    if config.stick_velocity > 0.0:
+        return float(config.stick_velocity)
+    return STICK_SCALE * float(coulomb_velocity)
 
 
 class KalmanEstimator(Estimator):
@@ -136,11 +152,15 @@ class KalmanEstimator(Estimator):
         if fit:
             self.stiction_variance = self._stiction(self.theta)
 
-    def _stribeck_velocity(self) -> float:
-        """The Stribeck velocity of the band's shape: the calibration's (it may choose one)."""
-        if self.regressor is not None:
-            return float(self.regressor.stribeck_velocity)
-        return float(self.config.stribeck_velocity)
+    def stick_velocity(self) -> float:
+        """The velocity scale of sticking (rad/s) of the stiction band's weight (docs 2c).
+
+        `stick_velocity` if set, else from the friction model's Coulomb velocity (the
+        calibration's, which may choose one; the config's without a regressor).
+        """
+        coulomb = (self.regressor.coulomb_velocity if self.regressor is not None
+                   else self.config.coulomb_velocity)
+        return stick_velocity_of(self.config, float(coulomb))
 
     def _stiction(self, theta: np.ndarray | None) -> np.ndarray:
         """Variance of a stuck joint's friction torque (n,): uniform within +- its band.
@@ -203,7 +223,7 @@ class KalmanEstimator(Estimator):
             raise RuntimeError('kalman: _forces needs the velocities of its run (_run)')
         variance = joint_torque_variance(
             np.ascontiguousarray(qd, dtype=float),
-            self.torque_variance, self.stiction_variance, self._stribeck_velocity(),
+            self.torque_variance, self.stiction_variance, self.stick_velocity(),
             float(self.config.stiction_memory), self._stuck)
         dt = np.ascontiguousarray(sig.dt[start + k0:stop])
         if self.config.transient_uncertainty > 0.0:
@@ -249,7 +269,7 @@ class KalmanEstimator(Estimator):
                 np.ascontiguousarray(tau, dtype=float), dt, *arguments, self.r_tare,
                 self._indices_array, self.torque_variance, self.velocity_variance, self._q_f,
                 self._delta, self._force, self._p, self.config.singular_threshold,
-                self.stiction_variance, self._stribeck_velocity(),
+                self.stiction_variance, self.stick_velocity(),
                 float(self.config.stiction_memory), self._stuck,
                 float(self.config.transient_uncertainty), float(self.config.transient_time),
                 self._transient, self._jump_threshold, self._jump_variance,

@@ -193,13 +193,14 @@ def filter_mass(rotations: np.ndarray, origins: np.ndarray, axes: np.ndarray,
 
 @numba.njit(cache=True)
 def joint_torque_variance(qd: np.ndarray, variance: np.ndarray, stiction: np.ndarray,
-                          stribeck_velocity: float, memory: float, stuck: np.ndarray
+                          stick_velocity: float, memory: float, stuck: np.ndarray
                           ) -> np.ndarray:
     """Return the kalman's white joint-torque variance per sample (N, n) at the velocities qd.
 
     variance (n,): the unexplained torque in motion; stiction (n,): the variance of the
     friction torque of a stuck joint, (Coulomb + Stribeck)^2 / 3 (uniform within the stiction
-    band), weighted by w = exp(-(qd / stribeck_velocity)^2) (1 at rest, 0 sliding).
+    band), weighted by w = exp(-(qd / stick_velocity)^2) (1 at rest, 0 sliding; the velocity
+    scale of sticking, KalmanEstimator.stick_velocity).
     memory 0: variance + w stiction, a fresh draw each sample. memory 1: variance
     + w K stiction with K = w (K + 1) per sample: a stuck joint's friction is one unknown for
     as long as it sticks; white noise of variance K s averages over K samples to the variance
@@ -212,7 +213,7 @@ def joint_torque_variance(qd: np.ndarray, variance: np.ndarray, stiction: np.nda
         for i in range(n):
             out[k, i] = variance[i]
             if stiction[i] > 0.0:
-                x = qd[k, i] / stribeck_velocity
+                x = qd[k, i] / stick_velocity
                 w = np.exp(-x * x)
                 stuck[i] = w * (memory * stuck[i] + 1.0)
                 out[k, i] += w * (stuck[i] if memory > 0.0 else 1.0) * stiction[i]
@@ -525,7 +526,7 @@ def acceleration_dynamics_kalman(q: np.ndarray, qd: np.ndarray, tau: np.ndarray,
                                  torque_variance: np.ndarray, velocity_variance: np.ndarray,
                                  q_f: float, delta: np.ndarray, force: np.ndarray,
                                  p: np.ndarray, threshold: float, stiction: np.ndarray,
-                                 stribeck_velocity: float, memory: float,
+                                 stick_velocity: float, memory: float,
                                  stuck: np.ndarray, transient: float, transient_time: float,
                                  transient_state: np.ndarray, jump_threshold: float,
                                  jump_variance: float, jump_time: float,
@@ -556,7 +557,7 @@ def acceleration_dynamics_kalman(q: np.ndarray, qd: np.ndarray, tau: np.ndarray,
     singular = smallest_singular_values(g) < threshold
     mass = filter_mass(frames[0], frames[1], chain[2], chain[3], bodies, compensation, m_bar,
                        correction_terms[3])
-    variance = joint_torque_variance(qd, torque_variance, stiction, stribeck_velocity, memory,
+    variance = joint_torque_variance(qd, torque_variance, stiction, stick_velocity, memory,
                                      stuck)
     if transient > 0.0:
         extra = torque_transient_variance(tau, qd, mass, dt, transient, transient_time,

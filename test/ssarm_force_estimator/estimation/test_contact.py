@@ -57,7 +57,7 @@ def test_batch_equals_one_sample_at_a_time() -> None:
 
 
 def test_a_slow_joint_gets_its_stiction_band_on_top() -> None:
-    detector = ContactDetector(5.0, [0.5], release=0.5, stiction=[1.0], stribeck_velocity=0.05)
+    detector = ContactDetector(5.0, [0.5], release=0.5, stiction=[1.0], stick_velocity=0.05)
     stamps = np.arange(100) * 1e-3
     torque = np.full((100, 1), 1.2)
     at_rest = detector.update_batch(stamps, np.zeros(100), torque, np.zeros((100, 1)))
@@ -222,12 +222,20 @@ def test_inertia_bound_is_the_largest_diagonal_over_the_joint_range(nominal) -> 
     assert np.allclose(cusum.inertia, bound) and not cusum._inertial
 
 
-def test_the_stiction_weight_uses_the_estimators_stribeck_velocity(nominal) -> None:
+def test_the_stiction_weight_uses_the_estimators_stick_velocity(nominal) -> None:
+    """The detector weighs the band on the kalman's velocity scale of sticking, as its filter."""
     estimator = make_estimator(nominal, EstimatorConfig(stiction_torque=(0.4,)))
-    assert ContactDetector.for_estimator(estimator.config, estimator).stribeck_velocity == (
-        estimator.config.stribeck_velocity)
-    estimator.regressor.stribeck_velocity = 0.01    # as a calibration that chose it
-    assert ContactDetector.for_estimator(estimator.config, estimator).stribeck_velocity == 0.01
+    detector = ContactDetector.for_estimator(estimator.config, estimator)
+    assert detector.stick_velocity == estimator.stick_velocity() == pytest.approx(
+        2.0 * estimator.config.coulomb_velocity)   # the calibrated sign's width: 2 v_c
+    estimator.regressor.coulomb_velocity = 0.0025   # as a calibration that chose it
+    assert ContactDetector.for_estimator(estimator.config, estimator).stick_velocity == (
+        pytest.approx(0.005))
+    # An estimator without a stiction model: the config's scale (set, or 2 v_c).
+    sise = make_estimator(nominal, EstimatorConfig(method='sise', stick_velocity=0.003))
+    assert ContactDetector.for_estimator(sise.config, sise).stick_velocity == 0.003
+    with pytest.raises(ValueError, match='stick_velocity'):
+        EstimatorConfig(stick_velocity=-0.001)
 
 
 # --- the sequential test (CUSUM) -------------------------------------------------------------

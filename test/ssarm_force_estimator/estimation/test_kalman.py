@@ -63,6 +63,36 @@ def test_stuck_joint_friction_is_not_taken_for_force(nominal, synth):
     assert errors[(2.0,)] < 0.3 * errors[()]
 
 
+def test_a_slowly_sliding_joint_is_not_taken_for_stuck(nominal, synth):
+    """The band weighs exp(-(qd / v)^2) on the stick velocity v (2 v_c), not the Stribeck one.
+
+    Every joint creeps at 0.03 rad/s: above 2 v_c = 0.02 it slides (its friction is then the
+    calibrated model's), though below the Stribeck velocity 0.05, where the band's old weight
+    kept 70 % of it: the force's covariance was twice as large and flagged poorly determined.
+    """
+    t = np.arange(0.0, 0.8, 1e-3)
+    rate = np.array([0.03, -0.03, 0.03, -0.03])
+    q = CENTER + t[:, None] * rate
+    qd = np.tile(rate, (len(t), 1))
+    force = np.zeros((len(t), 6))
+    force[t > 0.3, :3] = (2.0, -1.0, 3.0)
+    d = synth.simulate(nominal, nominal, t, q, qd, np.zeros_like(q), force, jts_noise=0.05,
+                       velocity_noise=0.001)
+    config = EstimatorConfig(stiction_torque=(4.0,), tare_duration=0.05)
+    results = {}
+    for stick in (0.0, config.stribeck_velocity):
+        est = make_estimator(nominal, config.replace(stick_velocity=stick))
+        w = est.update_batch(d.t, d.q, d.qd, d.effort)
+        e = est.update(d.t[-1] + 1e-3, d.q[-1], d.qd[-1], d.effort[-1])
+        results[stick] = (est.stick_velocity(), e.flags, e.covariance_trace)
+        assert np.sqrt(np.mean((w[t > 0.6, :3] - d.wrench[t > 0.6, :3]) ** 2)) < 0.2
+    assert results[0.0][0] == pytest.approx(2.0 * config.coulomb_velocity)
+    assert results[config.stribeck_velocity][0] == config.stribeck_velocity
+    assert 'poorly_determined' not in results[0.0][1]
+    assert 'poorly_determined' in results[config.stribeck_velocity][1]
+    assert results[config.stribeck_velocity][2] > 2.0 * results[0.0][2]
+
+
 def test_calibrated_coulomb_and_stribeck_size_the_band(nominal, synth):
     config = EstimatorConfig(calibration='startup', calibration_duration=0.5)
     est = make_estimator(nominal, config)

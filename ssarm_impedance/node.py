@@ -6,9 +6,12 @@ and uses the wrench stamped k as soon as it arrives (lockstep simulators wait fo
 No callback ever blocks: the command is published from whichever callback completes the pair,
 and a wall-clock timer answers a JointState whose wrench does not come (the controller's
 watchdog then holds the arm). Publishes ~/state (std_msgs/String, latched, on every phase
-change) and ~/desired_wrench (the force reference, stamped like the command). It calls the
-estimator's tare service (`tare.service`) at the `tare` pause just above the table. Service
-~/start (std_srvs/Trigger) restarts a finished task.
+change) and ~/desired_wrench (the force reference, stamped like the command). At the `tare`
+pause just above the table it asks the estimator to tare over the samples of the pause: a
+std_msgs/Header stamped with the pause's first JointState on `<tare.service>_from`
+(ssarm_estimator's ~/tare_from) if that topic has a subscriber, else a call of `tare.service`
+(std_srvs/Trigger: from when the estimator handles it). Service ~/start (std_srvs/Trigger)
+restarts a finished task.
 """
 
 from __future__ import annotations
@@ -34,7 +37,7 @@ from rclpy.qos import (
     qos_profile_sensor_data,
 )
 from sensor_msgs.msg import JointState
-from std_msgs.msg import String
+from std_msgs.msg import Header, String
 from std_srvs.srv import Trigger
 
 from ssarm_force_estimator.cdr import (
@@ -131,8 +134,12 @@ class ImpedanceNode(Node):
                                      self._on_wrench_std, sensor, raw=True)
         self.create_service(Trigger, '~/start', self._on_start)
         self._tare_client = None
+        self._tare_from_pub = None
         if config.tare_service:
             self._tare_client = self.create_client(Trigger, config.tare_service)
+            self._tare_from_pub = self.create_publisher(
+                Header, config.tare_service + '_from',
+                QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
         self.tares_requested = 0
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._description = RobotDescription(self, config.urdf_path, config.base_link,
@@ -293,11 +300,24 @@ class ImpedanceNode(Node):
         self._publish_state()
         self._send(stamp_msg, out.q, out.force_reference)
         if out.tare_requested:
-            self._request_tare()
+            self._request_tare(stamp_msg)
 
-    def _request_tare(self) -> None:
+    def _request_tare(self, stamp_msg: tuple[int, int]) -> None:
+        """Ask for the tare at the pause that starts at the JointState stamped `stamp_msg`."""
         client = self._tare_client
         if client is None:
+            return
+        stamped = self._tare_from_pub
+        if stamped is not None and stamped.get_subscription_count() > 0:
+            # The pause lasts tare.duration from this JointState: the estimator tares over the
+            # samples from its stamp, however late this arrives (refused there once the
+            # estimator is a whole tare_duration past it).
+            msg = Header()
+            msg.stamp.sec, msg.stamp.nanosec = stamp_msg
+            stamped.publish(msg)
+            self.tares_requested += 1
+            self.get_logger().info(f'tare requested from {stamp_msg[0] + 1e-9 * stamp_msg[1]:.3f}'
+                                   ' s')
             return
         if not client.service_is_ready():
             log = self.get_logger().warning if self.config.feedback == 'estimated' \

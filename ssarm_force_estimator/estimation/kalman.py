@@ -28,7 +28,7 @@ from statistics import NormalDist
 import numpy as np
 
 from ssarm_force_estimator.estimation.compensation import Signals
-from ssarm_force_estimator.estimation.config import EstimatorConfig
+from ssarm_force_estimator.estimation.config import WRENCH_NAMES, EstimatorConfig
 from ssarm_force_estimator.estimation.estimator import Estimator, joint_vector
 from ssarm_force_estimator.estimation.kernels import (
     acceleration_dynamics_kalman,
@@ -181,10 +181,20 @@ class KalmanEstimator(Estimator):
         return band * band / 3.0
 
     def _method_flags(self) -> tuple[str, ...]:
-        """'poorly_determined' while the force's std (sqrt of the covariance trace) is large."""
-        if self._started and np.trace(self._last_cov) > self.config.uncertain_force_std ** 2:
-            return ('poorly_determined',)
-        return ()
+        """'poorly_determined' while the force's std (sqrt of the covariance trace) is large.
+
+        Then also 'uncertain_<component>' (e.g. uncertain_fy) for each estimated component
+        whose own std exceeds `uncertain_force_std`: a task that uses one component (F_z of a
+        wiping tool) can tell its own from another one the stuck joints leave undetermined.
+        """
+        limit = self.config.uncertain_force_std ** 2
+        if not (self._started and np.trace(self._last_cov) > limit):
+            return ()
+        variances = np.diagonal(self._last_cov)
+        return ('poorly_determined', *(f'uncertain_{WRENCH_NAMES[index]}'
+                                       for index, variance in zip(self.indices, variances,
+                                                                  strict=True)
+                                       if variance > limit))
 
     def _run(self, stamps: np.ndarray, dt: np.ndarray, q: np.ndarray, qd: np.ndarray,
              tau: np.ndarray) -> np.ndarray:

@@ -139,6 +139,12 @@ def test_poorly_determined_when_every_joint_may_stick(nominal, synth):
         for k in range(400):
             e = est.update(t[k], q[k], zero[k], effort[k])
         traces[memory] = e.covariance_trace
+        # ... naming each component whose own std is above uncertain_force_std.
+        std = np.sqrt(np.diagonal(e.covariance)[:3])
+        named = {f'uncertain_{name}' for name, s in zip(('fx', 'fy', 'fz'), std, strict=True)
+                 if s > config.uncertain_force_std}
+        assert named == {f for f in e.flags if f.startswith('uncertain_')}
+        assert bool(named) == memory   # the fresh draw: the trace only; memory: each grows
     assert traces[True] > 3.0 * traces[False]
     moving = _data(synth, nominal)
     est = make_estimator(nominal, EstimatorConfig(tare_duration=0.05))

@@ -1,4 +1,4 @@
-"""The ssarm_estimator node: parameters, mapping, bad inputs, tare, health, and with ssarm_sim."""
+"""The ssarm_estimator node: parameters, mapping, bad inputs, tare, health, ~/wrench_std, sim."""
 
 from __future__ import annotations
 
@@ -16,7 +16,11 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from ssarm_force_estimator.estimator_node import EstimatorNode, LatencyHistogram
+from ssarm_force_estimator.estimator_node import (
+    STD_CHECK_PERIOD,
+    EstimatorNode,
+    LatencyHistogram,
+)
 from ssarm_force_estimator.model import RobotModel
 from ssarm_force_estimator.resources import default_urdf_path
 
@@ -224,3 +228,94 @@ def test_with_simulator_static_scenario(ros_context):
         rms = float(np.sqrt((error**2).mean()))
         print(f'segment [{start}, {end}) s: RMS error {rms:.3f} N')
         assert rms < 0.5, (start, rms)
+
+
+class _Counting:
+    """Wraps the node's WrenchEncoder and counts what it encodes (the estimate and its std)."""
+
+    def __init__(self, encoder):
+        self.encoder = encoder
+        self.calls = 0
+
+    def encode(self, *args):
+        self.calls += 1
+        return self.encoder.encode(*args)
+
+
+def _still(h: _Harness, count: int) -> None:
+    """Stream `count` samples of the arm at rest after the harness's last one (lockstep)."""
+    model = h.estimator.model
+    q = np.array([0.3, 0.8, -1.4, -1.2])
+    start = getattr(h, 't', 10.0)
+    for k in range(1, count + 1):
+        h.send(start + k * 1e-3, q, np.zeros(4), model.gravity_torques(q))
+    h.t = start + count * 1e-3
+
+
+def test_wrench_std_only_while_subscribed(ros_context, monkeypatch):
+    """~/wrench_std costs the 1 kHz path nothing while nobody reads it."""
+    h = _Harness(ros_context, [Parameter('reliable', value=True)])
+    counting = _Counting(h.estimator._encoder)
+    h.estimator._encoder = counting
+    counts = []
+    publisher = h.estimator._std_pub
+    original = publisher.get_subscription_count
+    monkeypatch.setattr(publisher, 'get_subscription_count',
+                        lambda: counts.append(1) or original())
+    try:
+        # Nobody subscribed: each sample encodes its estimate and nothing else.
+        began = time.monotonic()
+        _still(h, 200)
+        spent = time.monotonic() - began
+        assert len(h.out) == 200 and counting.calls == 200
+        # The subscriber count is taken once per STD_CHECK_PERIOD of wall time, not per sample.
+        assert 1 <= len(counts) <= 2 + spent / STD_CHECK_PERIOD < 200
+        # A subscriber: within STD_CHECK_PERIOD it gets the std of every estimate.
+        got: list[WrenchStamped] = []
+        sub = h.node.create_subscription(WrenchStamped, '/ssarm_estimator/wrench_std',
+                                         got.append, RELIABLE)
+        assert _spin_until(h.executor, lambda: publisher.get_subscription_count() > 0)
+        time.sleep(STD_CHECK_PERIOD)
+        calls = counting.calls
+        _still(h, 100)
+        assert counting.calls == calls + 200                      # estimate and std
+        assert _spin_until(h.executor, lambda: len(got) >= 100)
+        stamps = {(m.header.stamp.sec, m.header.stamp.nanosec) for m in h.out[-100:]}
+        assert {(m.header.stamp.sec, m.header.stamp.nanosec) for m in got} == stamps
+        std = np.array([[m.wrench.force.x, m.wrench.force.y, m.wrench.force.z,
+                         m.wrench.torque.x, m.wrench.torque.y, m.wrench.torque.z]
+                        for m in got])
+        assert np.all(np.isfinite(std)) and np.all(std[:, :3] > 0.0)
+        assert np.all(std[:, 3:] == 0.0)      # 4 joints: the force only, torques not estimated
+        # The subscriber leaves: after STD_CHECK_PERIOD nothing is encoded for it again.
+        h.node.destroy_subscription(sub)
+        assert _spin_until(h.executor, lambda: publisher.get_subscription_count() == 0)
+        time.sleep(STD_CHECK_PERIOD)
+        _still(h, 1)                          # the count is taken on this sample
+        calls = counting.calls
+        _still(h, 100)
+        assert counting.calls == calls + 100
+    finally:
+        h.close()
+
+
+def test_the_impedance_contact_model_still_reads_the_wrench_std(ros_context):
+    from ssarm_impedance.node import ImpedanceNode
+
+    impedance = ImpedanceNode(context=ros_context, parameter_overrides=[
+        Parameter('urdf_path', value=str(default_urdf_path())),
+        Parameter('contact_model.enabled', value=True)])
+    h = _Harness(ros_context, [Parameter('reliable', value=True)])
+    h.executor.add_node(impedance)
+    try:
+        assert _spin_until(h.executor,
+                           lambda: h.estimator._std_pub.get_subscription_count() > 0)
+        time.sleep(STD_CHECK_PERIOD)
+        _still(h, 50)
+        last = h.out[-1].header.stamp
+        assert _spin_until(h.executor, lambda: impedance._std_stamp is not None
+                           and impedance._std_stamp >= last.sec + 1e-9 * last.nanosec - 1e-9)
+        assert impedance._force_std is not None and impedance._force_std > 0.0
+    finally:
+        h.close()
+        impedance.destroy_node()

@@ -1,4 +1,4 @@
-"""The estimator node's ~/events (tare, calibrating on/off, start) and their offline replay."""
+"""The estimator node's ~/events (tare, calibrating on/off, start), their replay, ~/tare_from."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import time
 
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
+import pytest
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -161,5 +162,106 @@ def test_a_start_event_when_the_arm_arrives_after_samples(ros_context):
         rerun = offline(h, stamps, q, qd, effort)
         assert np.isnan(rerun[:50]).all()   # before the live start: nothing, as live
         assert np.max(np.abs(rerun[50:] - live)) < 1e-9
+    finally:
+        h.close()
+
+
+# The stamped tare, ~/tare_from: an arm at rest whose torque sensors drift after the start-up
+# tare (sample 100), a still pause from sample 250 (the tare: 50 samples), 3 N of contact from
+# sample 400.
+PAUSE, TARE, CONTACT = 250, 0.05, 400
+FORCE = np.array([0.0, 0.0, 3.0])
+
+
+def paused(count: int) -> tuple[np.ndarray, ...]:
+    """Stamps (ns), q, qd, effort of the drift, pause and contact above."""
+    model = RobotModel.from_urdf(default_urdf_path(), 'base_link', 'tool0')
+    q = np.tile([0.3, 0.8, -1.4, -1.2], (count, 1))
+    effort = model.gravity_torques(q[0]) + np.zeros((count, 4))
+    effort[100:] += [0.0, 0.3, -0.2, 0.1]
+    effort[CONTACT:] -= model.jacobian(q[0])[:3].T @ FORCE
+    return START_NS + np.arange(count, dtype=np.int64) * 1_000_000, q, np.zeros_like(q), effort
+
+
+class StampedTare(Harness):
+    """The harness with a requester on ~/tare_from."""
+
+    def __init__(self, context) -> None:
+        super().__init__(context, [Parameter('urdf', value=str(default_urdf_path())),
+                                   Parameter('reliable', value=True),
+                                   Parameter('tare_duration', value=TARE)])
+        self.request = self.node.create_publisher(Header, '/ssarm_estimator/tare_from',
+                                                  QoSProfile(depth=10, reliability=(
+                                                      ReliabilityPolicy.RELIABLE)))
+        assert spin_until(self.executor, lambda: self.request.get_subscription_count() > 0)
+        self.data = paused(800)
+        self.k = 0
+
+    def send_until(self, stop: int) -> None:
+        stamps, q, qd, effort = self.data
+        for k in range(self.k, stop):
+            self.send(stamps[k], q[k], qd[k], effort[k])
+        self.k = stop
+
+    def request_from(self, k: int, handled) -> None:
+        """Ask for the tare from sample k's stamp; spin until the estimator handled it."""
+        msg = Header()
+        msg.stamp.sec, msg.stamp.nanosec = divmod(int(self.data[0][k]), 10**9)
+        self.request.publish(msg)
+        assert spin_until(self.executor, handled)
+
+    def force(self, begin: int, end: int) -> np.ndarray:
+        return np.mean([self.out[int(ns)] for ns in self.data[0][begin:end]], axis=0)
+
+    def tares(self) -> list[int]:
+        spin_until(self.executor, lambda: False, timeout=0.05)
+        return [e.stamp.sec * 10**9 + e.stamp.nanosec for e in self.events
+                if e.frame_id == 'tare']
+
+    def replayed(self) -> bool:
+        stamps = self.data[0][:self.k]
+        live = np.array([self.out[int(ns)] for ns in stamps])
+        rerun = offline(self, stamps, *(v[:self.k] for v in self.data[1:]))
+        return float(np.max(np.abs(rerun - live))) < 1e-9
+
+
+@pytest.mark.parametrize('arrival', [PAUSE - 50, PAUSE + 20])
+def test_a_stamped_tare_takes_the_named_samples_early_or_a_little_late(ros_context, arrival):
+    """Early (the estimator lags, its input queued) or 20 ms late: the named samples, replayed.
+
+    Early: from the named sample on; 20 ms late: from the next one. Re-zeroed, the contact
+    force kept, and the offline re-run from the recorded events the same.
+    """
+    h = StampedTare(ros_context)
+    try:
+        h.send_until(arrival)
+        assert np.linalg.norm(h.force(arrival - 50, arrival)) > 0.3   # the drift reads as force
+        h.request_from(PAUSE, lambda: h.estimator._tare_due is not None or h.tares())
+        h.send_until(500)
+        begins = max(arrival, PAUSE)
+        assert h.tares() == [h.data[0][begins - 1]]   # stamped with the sample before it
+        assert np.allclose(h.force(begins + 80, CONTACT), 0.0, atol=0.02)   # re-zeroed
+        assert np.allclose(h.force(450, 500), FORCE, atol=0.05)            # contact kept
+        assert h.replayed()
+    finally:
+        h.close()
+
+
+def test_a_late_stamped_tare_is_refused_not_taken_on_contact_samples(ros_context):
+    h = StampedTare(ros_context)
+    try:
+        h.send_until(600)                            # in contact for 0.2 s already
+        before = h.force(580, 600)
+        # The request for the pause at sample 250 arrives now (delayed under load).
+        h.request_from(PAUSE, lambda: 'tare_late' in h.estimator._warned)
+        assert h.estimator._tare_due is None
+        h.send_until(650)
+        assert h.tares() == []                                 # not taken, nothing recorded
+        after = h.force(630, 650)
+        assert np.allclose(after, before, atol=0.02) and after[2] > 2.0
+        # What the unstamped ~/tare does with the same late request: zero in contact.
+        h.call_tare()
+        h.send_until(800)
+        assert np.allclose(h.force(780, 800), 0.0, atol=0.05)
     finally:
         h.close()

@@ -11,9 +11,11 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
-from std_msgs.msg import String
+from std_msgs.msg import Header, String
+from std_srvs.srv import Trigger
 
 from ssarm_force_estimator.node_runtime import make_executor
+from ssarm_force_estimator.resources import default_urdf_path
 from ssarm_graph.bringup import graph, make_nodes
 
 # A short task: 6 cm strokes, approach from 1 cm.
@@ -196,3 +198,72 @@ def test_invalid_gains_are_rejected_on_set_and_on_start(start, ros_context) -> N
     with pytest.raises(ValueError, match='unstable'):
         make_nodes(graph('ft_sensor', impedance_overrides={
             'admittance.damping': 50.0, 'admittance.integral_gain': 50.0})[1:2], ros_context)
+
+
+def test_the_tare_request_names_the_pause_s_first_stamp_else_calls_the_service(
+        ros_context) -> None:
+    """The estimate re-zeroed over the pause's samples (~/tare_from), else std_srvs/Trigger."""
+    from ssarm_impedance.node import ImpedanceNode
+
+    impedance = ImpedanceNode(context=ros_context, parameter_overrides=[
+        Parameter('urdf_path', value=str(default_urdf_path())),
+        Parameter('tare.service', value='/arm/tare')])
+    peer = Node('tare_peer', context=ros_context)
+    stamped: list[Header] = []
+    calls = []
+
+    def on_tare(request, response):
+        calls.append(1)
+        response.success = True
+        return response
+
+    reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    sub = peer.create_subscription(Header, '/arm/tare_from', stamped.append, reliable)
+    peer.create_service(Trigger, '/arm/tare', on_tare)
+    executor = make_executor('single', ros_context)
+    executor.add_node(impedance)
+    executor.add_node(peer)
+    try:
+        spin_until(executor, lambda: impedance._tare_from_pub.get_subscription_count() > 0
+                   and impedance._tare_client.service_is_ready(), 5.0)
+        # The pause starts at the JointState of 12.9 s: named to the nanosecond.
+        impedance._request_tare((12, 900_000_001))
+        spin_until(executor, lambda: len(stamped) == 1, 5.0)
+        assert (stamped[0].stamp.sec, stamped[0].stamp.nanosec) == (12, 900_000_001)
+        assert calls == [] and impedance.tares_requested == 1
+        # No estimator listens to the stamped topic: the std_srvs/Trigger call, as before.
+        peer.destroy_subscription(sub)
+        spin_until(executor, lambda: impedance._tare_from_pub.get_subscription_count() == 0,
+                   5.0)
+        impedance._request_tare((14, 0))
+        spin_until(executor, lambda: calls == [1], 5.0)
+        assert len(stamped) == 1 and impedance.tares_requested == 2
+    finally:
+        executor.shutdown()
+        impedance.destroy_node()
+        peer.destroy_node()
+
+
+def test_the_default_tare_names_reach_the_estimator_s_stamped_tare(ros_context) -> None:
+    from ssarm_force_estimator.estimator_node import EstimatorNode
+    from ssarm_impedance.node import ImpedanceNode
+
+    urdf = str(default_urdf_path())
+    impedance = ImpedanceNode(context=ros_context,
+                              parameter_overrides=[Parameter('urdf_path', value=urdf)])
+    estimator = EstimatorNode(context=ros_context,
+                              parameter_overrides=[Parameter('urdf', value=urdf)])
+    executor = make_executor('single', ros_context)
+    executor.add_node(impedance)
+    executor.add_node(estimator)
+    try:
+        spin_until(executor, lambda: impedance._tare_from_pub.get_subscription_count() > 0,
+                   5.0)
+        impedance._request_tare((20, 0))
+        # The estimator (no sample yet) waits for the pause's first sample.
+        spin_until(executor, lambda: estimator._tare_due is not None, 5.0)
+        assert estimator._tare_due == 20.0
+    finally:
+        executor.shutdown()
+        impedance.destroy_node()
+        estimator.destroy_node()

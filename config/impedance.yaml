@@ -62,6 +62,22 @@ ssarm_impedance:
       acceleration: 0.25      # m/s^2 at each end of a stroke (also approach/lift ramps)
       strokes: 2              # start->end is one stroke, end->start the next
       settle_time: 0.5        # s in contact before the first stroke
+      slide_velocity: 0.02    # rad/s, feedback estimated: warn if the joints carrying the normal
+      #                         force move slower at wipe.speed along the line (with friction
+      #                         they stick: the force is not observable; 0: no check)
+    # Tangential scrub superposed on the tool target from the approach to the end of the wipe,
+    # in the table plane along the direction that moves the joints carrying the normal force the
+    # most (J^+ weighted by |J_i^T n|): keeps joints with friction sliding, so their friction is
+    # the kinetic one and what a model gets wrong averages out (docs/impedance.md, "Keeping the
+    # joints sliding"). Off by default.
+    dither:
+      amplitude: 0.0          # m, largest amplitude (0: off)
+      frequency: 5.0          # Hz
+      joint_velocity: 0.0     # rad/s peak aimed for on the slowest normal-force joint (sizes
+      #                         the amplitude, at most dither.amplitude; 0: amplitude as given)
+      direction: [0.0, 0.0, 0.0]  # fixed direction in base_link; zeros: from the Jacobian
+      ramp_time: 0.4          # s fade in/out
+      force_share: 0.3        # normal-force joints: |J_i^T n| >= this x the largest
     lift:
       height: 0.05            # m above the table after lift-off
       speed: 0.05             # m/s
@@ -81,6 +97,11 @@ ssarm_impedance:
       stiffness: 0.0    # N/m
       integral_gain: 0.0  # 1/s
       max_offset: 0.03  # m
+      rate_gain: 1.3e-6  # m s/N, phase lead: + this x dF_n/dt on the height command (damps the
+      #                    ringing above the loop's crossover, e.g. a backlashed shaft; 0: off;
+      #                    the gain check includes it, with table.damping: docs/impedance.md)
+      estimated_rate_gain: 0.0  # m s/N, the same with feedback estimated (its rate is noise)
+      rate_time_constant: 0.0   # s, low-pass of the force rate (a noisy sensor; 0: none)
     # Feedback estimated: the force fed back is a stiffness fitted at contact (prior and upper
     # bound table.stiffness) x the tool's depth (encoders)
     # below a surface height identified online from the estimate while it is well determined

@@ -22,6 +22,7 @@ from ssarm_impedance.admittance import (
     validate_gains,
 )
 from ssarm_impedance.contact_model import ContactModelConfig
+from ssarm_impedance.dither import DitherConfig
 from ssarm_impedance.ik import IkConfig
 
 FEEDBACK_SOURCES = ('estimated', 'ft_sensor', 'none')
@@ -135,6 +136,30 @@ PARAMS: dict[str, Param] = {
     'wipe.strokes': Param(2, 'number of strokes (start->end counts one, end->start another)',
                           bounds=(1, 1000)),
     'wipe.settle_time': Param(0.5, 'time in contact before the first stroke [s]'),
+    'wipe.slide_velocity': Param(0.02, 'with feedback estimated: warn if the normal-force '
+                                 'joints (dither.force_share) move slower than this at '
+                                 'wipe.speed along much of the wiping line (joints with '
+                                 'friction stick there, the force is then not observable; a '
+                                 'Stribeck velocity; 0: no check) [rad/s]',
+                                 bounds=(0.0, 100.0)),
+    'dither.amplitude': Param(0.0, 'largest amplitude of a tangential scrub superposed on the '
+                              'tool target from the approach to the end of the wipe, along '
+                              'the in-plane direction that moves the normal-force joints the '
+                              'most (keeps joints with friction sliding; 0: off) [m]',
+                              bounds=(0.0, 0.05)),
+    'dither.frequency': Param(5.0, 'frequency of the scrub [Hz]', bounds=(0.01, 100.0)),
+    'dither.joint_velocity': Param(0.0, 'peak rate the scrub aims for on the slowest '
+                                   'normal-force joint (a few times the Stribeck velocity); '
+                                   'the amplitude is sized for it, at most dither.amplitude '
+                                   '(0: dither.amplitude always) [rad/s]',
+                                   bounds=(0.0, 100.0)),
+    'dither.direction': Param([0.0, 0.0, 0.0], 'fixed scrub direction in base_link, projected '
+                              'into the table plane; [0, 0, 0]: from the Jacobian'),
+    'dither.ramp_time': Param(0.4, 'fade-in and fade-out time of the scrub [s]',
+                              bounds=(0.0, 100.0)),
+    'dither.force_share': Param(0.3, 'joints whose torque per newton along the normal is at '
+                                'least this share of the largest are the normal-force joints '
+                                'the scrub direction is chosen for', bounds=(0.0, 1.0)),
     'lift.height': Param(0.05, 'height above the table after lift-off [m]'),
     'lift.speed': Param(0.05, 'lift-off speed [m/s]'),
     'retract.distance': Param(0.05, 'retreat along the normal after an over-force [m]'),
@@ -150,6 +175,17 @@ PARAMS: dict[str, Param] = {
                                       'integral gain K_i [1/s] of the force error'),
     'admittance.max_offset': Param(AdmittanceGains.max_offset,
                                    'largest admittance offset along the normal [m]'),
+    'admittance.rate_gain': Param(1.3e-6, 'phase lead: the height command gets this times the '
+                                  'rate of the measured normal force [m s/N] (damps what rings '
+                                  'above the force loop\'s crossover; 0: off; checked with the '
+                                  'servo model, table.stiffness and table.damping)',
+                                  bounds=(0.0, 0.001)),
+    'admittance.estimated_rate_gain': Param(0.0, 'admittance.rate_gain with feedback estimated '
+                                            '(the rate of an estimate is mostly its noise; '
+                                            '0: off) [m s/N]', bounds=(0.0, 0.001)),
+    'admittance.rate_time_constant': Param(0.0, 'first-order low-pass of that force rate, for '
+                                           'a noisy sensor (0: the plain difference) [s]',
+                                           bounds=(0.0, 1.0)),
     'tracking.gain': Param(TrackingCorrection.gain, 'gain of the servo\'s measured tracking '
                            'error along the normal added to the command while the force law '
                            'runs (0: off; moves a sticking joint\'s setpoint across its '
@@ -236,6 +272,13 @@ class ImpedanceConfig:
     wipe_acceleration: float = PARAMS['wipe.acceleration'].default
     wipe_strokes: int = PARAMS['wipe.strokes'].default
     wipe_settle_time: float = PARAMS['wipe.settle_time'].default
+    wipe_slide_velocity: float = PARAMS['wipe.slide_velocity'].default
+    dither_amplitude: float = PARAMS['dither.amplitude'].default
+    dither_frequency: float = PARAMS['dither.frequency'].default
+    dither_joint_velocity: float = PARAMS['dither.joint_velocity'].default
+    dither_direction: tuple[float, ...] = tuple(PARAMS['dither.direction'].default)
+    dither_ramp_time: float = PARAMS['dither.ramp_time'].default
+    dither_force_share: float = PARAMS['dither.force_share'].default
     lift_height: float = PARAMS['lift.height'].default
     lift_speed: float = PARAMS['lift.speed'].default
     retract_distance: float = PARAMS['retract.distance'].default
@@ -246,6 +289,9 @@ class ImpedanceConfig:
     admittance_stiffness: float = PARAMS['admittance.stiffness'].default
     admittance_integral_gain: float = PARAMS['admittance.integral_gain'].default
     admittance_max_offset: float = PARAMS['admittance.max_offset'].default
+    admittance_rate_gain: float = PARAMS['admittance.rate_gain'].default
+    admittance_estimated_rate_gain: float = PARAMS['admittance.estimated_rate_gain'].default
+    admittance_rate_time_constant: float = PARAMS['admittance.rate_time_constant'].default
     tracking_gain: float = PARAMS['tracking.gain'].default
     tracking_time_constant: float = PARAMS['tracking.time_constant'].default
     inner_loop_natural_frequency: float = PARAMS['inner_loop.natural_frequency'].default
@@ -315,6 +361,13 @@ class ImpedanceConfig:
         return self.admittance_damping
 
     @property
+    def rate_gain(self) -> float:
+        """The force-rate lead for this feedback source [m s/N] (estimated: its own, 0)."""
+        if self.feedback == 'estimated':
+            return self.admittance_estimated_rate_gain
+        return self.admittance_rate_gain
+
+    @property
     def debounce(self) -> int:
         """The contact debounce for this feedback source [samples]."""
         if self.feedback == 'estimated' and self.estimated_contact_debounce > 0:
@@ -326,7 +379,9 @@ class ImpedanceConfig:
         return AdmittanceGains(mass=self.admittance_mass, damping=self.damping,
                                stiffness=self.admittance_stiffness,
                                integral_gain=self.admittance_integral_gain,
-                               max_offset=self.admittance_max_offset)
+                               max_offset=self.admittance_max_offset,
+                               rate_gain=self.rate_gain,
+                               rate_time_constant=self.admittance_rate_time_constant)
 
     def tracking(self) -> TrackingCorrection:
         """Return the tracking correction along the normal."""
@@ -345,6 +400,14 @@ class ImpedanceConfig:
                         orientation_weight=self.ik_orientation_weight,
                         rest_weight=self.ik_rest_weight, rest_pose=self.ik_rest_pose,
                         limit_margin=self.ik_limit_margin, max_iterations=self.ik_max_iterations)
+
+    def dither(self) -> DitherConfig:
+        """Return the tangential scrub's settings (a zero direction: from the Jacobian)."""
+        direction = self.dither_direction if any(self.dither_direction) else ()
+        return DitherConfig(amplitude=self.dither_amplitude, frequency=self.dither_frequency,
+                            joint_velocity=self.dither_joint_velocity, direction=direction,
+                            ramp_time=self.dither_ramp_time,
+                            force_share=self.dither_force_share)
 
     def effective_damping_ratio(self) -> float:
         """Damping ratio of the admittance against the nominal contact (for logs and docs)."""
@@ -434,6 +497,7 @@ def validate(config: ImpedanceConfig, n_joints: int | None = None,
     if not c.contact_threshold < c.desired_force < c.max_force:
         reasons.append('need contact_threshold < desired_force < max_force, got '
                        f'{c.contact_threshold} / {c.desired_force} / {c.max_force}')
+    reasons += validate_dither(c)
     for key in ('wipe_start', 'wipe_end'):
         if len(getattr(c, key)) != 2:
             reasons.append(f'{_param(key)} needs 2 values (x, y), got {list(getattr(c, key))}')
@@ -455,7 +519,7 @@ def validate(config: ImpedanceConfig, n_joints: int | None = None,
             reasons.append('wipe.start and wipe.end must be at least 1 mm apart')
     reasons += [f'admittance: {r}' for r in
                 validate_gains(c.gains(), c.control_period, c.table_stiffness,
-                               c.inner_loop(), c.tracking())]
+                               c.inner_loop(), c.tracking(), c.table_damping)]
     if c.ik_max_iterations < 1:
         reasons.append(f'ik.max_iterations must be >= 1, got {c.ik_max_iterations}')
     for key in ('ik_damping',):
@@ -472,6 +536,30 @@ def validate(config: ImpedanceConfig, n_joints: int | None = None,
         elif joint_lower is not None and joint_upper is not None and \
                 (np.any(rest < joint_lower) or np.any(rest > joint_upper)):
             reasons.append('ik.rest_pose lies outside the joint limits')
+    return reasons
+
+
+def validate_dither(c: ImpedanceConfig) -> list[str]:
+    """Reasons why the dither (tangential scrub) settings are unusable."""
+    reasons = []
+    for key in ('dither_amplitude', 'dither_joint_velocity', 'dither_ramp_time',
+                'wipe_slide_velocity'):
+        if getattr(c, key) < 0.0:
+            reasons.append(f'{_param(key)} must be >= 0, got {getattr(c, key)}')
+    if c.dither_frequency <= 0.0:
+        reasons.append(f'dither.frequency must be > 0, got {c.dither_frequency}')
+    if not 0.0 <= c.dither_force_share <= 1.0:
+        reasons.append(f'dither.force_share must be within [0, 1], got {c.dither_force_share}')
+    if len(c.dither_direction) != 3:
+        reasons.append(f'dither.direction needs 3 values, got {list(c.dither_direction)}')
+    elif any(c.dither_direction):
+        d = np.array(c.dither_direction)
+        if np.linalg.norm(d - np.array([0.0, 0.0, 1.0]) * d[2]) < 1e-6 * np.linalg.norm(d):
+            reasons.append('dither.direction must not be along the table normal')
+    if c.dither_amplitude > 0.0 and 2.0 * math.pi * c.dither_frequency * c.dither_amplitude \
+            > c.max_cartesian_step / c.control_period:
+        reasons.append('dither.amplitude x 2 pi dither.frequency exceeds the tool speed limit '
+                       'max_cartesian_step / control_period')
     return reasons
 
 

@@ -26,6 +26,7 @@ from ssarm_force_estimator.model import RobotModel
 from ssarm_impedance.admittance import Admittance, TrackingFilter, paper_offset
 from ssarm_impedance.config import ImpedanceConfig, validate
 from ssarm_impedance.contact_model import ContactModel
+from ssarm_impedance.dither import Dither, scrub_direction, slowest_force_joint
 from ssarm_impedance.ik import PositionIK
 
 NORMAL = np.array([0.0, 0.0, 1.0])  # outward normal of the (horizontal) table in base_link
@@ -49,6 +50,7 @@ class Phase(StrEnum):
 
 ACTIVE_PHASES = (Phase.MOVE_TO_START, Phase.APPROACH, Phase.TARE, Phase.CONTACT, Phase.WIPE,
                  Phase.LIFT)
+SCRUB_PHASES = (Phase.APPROACH, Phase.TARE, Phase.CONTACT, Phase.WIPE)  # dither.* on (faded)
 
 
 @dataclass
@@ -133,6 +135,9 @@ class ImpedanceController:
         self.admittance = Admittance(config.gains())
         self.tracking = TrackingFilter(config.tracking())
         self.contact_model = ContactModel(config.contact_model())
+        self.dither = Dither(config.dither(), NORMAL)
+        self._scrub = np.zeros(3)   # the dither's offset in the tool target now [m]
+        self._dt = 0.0
         self._force_std: float | None = None
         self.fed_back_force: float | None = None   # the force the law used last cycle [N]
         self._q_measured: np.ndarray | None = None
@@ -187,6 +192,7 @@ class ImpedanceController:
         self.admittance.set_gains(config.gains())
         self.tracking.correction = config.tracking()
         self.contact_model.config = config.contact_model()
+        self.dither.config = config.dither()
         self.config = config
         self._step_limit = self._joint_step_limit()
         self._workspace = (np.array(config.workspace_min), np.array(config.workspace_max))
@@ -237,6 +243,12 @@ class ImpedanceController:
         if np.any(clipped != target):
             self._event('warn', f'tool target {np.round(target, 4).tolist()} outside the '
                         'workspace box: clipped')
+        if self.dither.enabled or self.dither.active:
+            # The tangential scrub (dither.*): in the table plane, so the force law's height
+            # and the phases' references stay free of it (they subtract self._scrub).
+            on = self.phase in SCRUB_PHASES
+            self._scrub = self.dither.offset(on, self._dt, self.model.jacobian(self.q_cmd))
+            clipped = np.minimum(np.maximum(clipped + self._scrub, low), high)
         delta = clipped - self.p_cmd
         size = math.sqrt(float(delta @ delta))
         if size > c.max_cartesian_step:
@@ -263,10 +275,48 @@ class ImpedanceController:
                        f'(IK residual {result.error * 1000:.1f} mm)')
             return
         q_goal = result.q
+        self._check_stroke_sliding(q_goal)
         speeds = self.model.velocity_limits * c.move_velocity_scale
         duration = max(1.0, 1.875 * float(np.max(np.abs(q_goal - self.q_cmd) / speeds)))
         self._joint_move = (self.q_cmd.copy(), q_goal, duration)
         self._set_phase(Phase.MOVE_TO_START)
+
+    def _check_stroke_sliding(self, q: np.ndarray) -> None:
+        """Warn if the wiping line leaves the normal-force joints too slow to slide.
+
+        A joint that carries the normal force and sticks hides the force from the joint torques
+        (its friction is anything within the stiction band; docs/impedance.md, "Keeping the
+        joints sliding"). Along the line (11 points, the IK from q) the slowest such joint's
+        rate at wipe.speed is compared with wipe.slide_velocity; below it on more than a quarter
+        of the line, one warning names the joint and the in-plane direction that moves the
+        normal-force joints the most at the line's middle. Feedback estimated only.
+        """
+        c = self.config
+        if c.feedback != 'estimated' or c.wipe_slide_velocity <= 0.0:
+            return
+        a, b = np.array(c.wipe_start), np.array(c.wipe_end)
+        stroke = np.array([*(b - a), 0.0]) / float(np.linalg.norm(b - a))
+        slow, rates, middle = [], [], None
+        for k, s in enumerate(np.linspace(0.0, 1.0, 11)):
+            point = np.array([*(a + (b - a) * s), c.table_height])
+            q = self.ik.solve(q, point, iterations=100 if k == 0 else 30).q
+            jacobian = self.model.jacobian(q)
+            rate, joint = slowest_force_joint(jacobian, NORMAL, stroke, c.dither_force_share)
+            rates.append(rate * c.wipe_speed)
+            slow.append(joint)
+            if k == 5:
+                middle = jacobian
+        below = [r < c.wipe_slide_velocity for r in rates]
+        if sum(below) <= len(rates) // 4 or middle is None:
+            return
+        joint = max(set(slow), key=slow.count) + 1
+        d, rate = scrub_direction(middle, NORMAL, c.dither_force_share)
+        self._event('warn', f'along the wiping line joint {joint} carries the normal force but '
+                    f'moves at {min(rates):.4f}-{max(rates):.4f} rad/s at wipe.speed, below '
+                    f'wipe.slide_velocity ({c.wipe_slide_velocity:g}) on {sum(below)}/11 points: '
+                    'with joint friction it sticks and the estimated normal force is not '
+                    'observable there; at the middle a stroke along '
+                    f'{np.round(d[:2], 2).tolist()} moves it {rate:.2f} rad/s per m/s')
 
     def _ramp_force_reference(self, dt: float) -> None:
         c = self.config
@@ -288,7 +338,8 @@ class ImpedanceController:
             if model is not None:
                 force = model
         self.fed_back_force = force
-        z = self._z_contact + self._admittance_offset(force - self.force_reference, dt)
+        z = self._z_contact + self._admittance_offset(force - self.force_reference, dt) \
+            + self.admittance.lead(force, dt)   # admittance.rate_gain
         return z + self._tracking_correction(z, dt)
 
     def _admittance_offset(self, force_error: float, dt: float) -> float:
@@ -342,6 +393,7 @@ class ImpedanceController:
                 self._event('warn', f'time jumped by {dt:.4f} s: step skipped in the laws')
             dt = 0.0
         self._last_t = t
+        self._dt = dt
         if q_measured.shape == (self.model.n,) and np.all(np.isfinite(q_measured)):
             self._q_measured = q_measured
         if self.q_cmd is None:
@@ -413,6 +465,8 @@ class ImpedanceController:
                 self.contact_model.clear()
                 self._set_phase(Phase.APPROACH, 'force estimate re-zeroed on the way down')
         elif self.phase == Phase.TARE:
+            if self.dither.enabled:
+                self._command_position(self.p_cmd - self._scrub)   # still, but scrubbing
             if self.uses_force and self._contact_detected(force if fresh else None):
                 self._enter_contact(force, 0.0)
             elif self._tare_pending and elapsed >= c.tare_settle_time:
@@ -421,7 +475,7 @@ class ImpedanceController:
                 self._tare_pending = False
                 self._tare_request = True
             elif not self._tare_pending and elapsed >= c.tare_settle_time + c.tare_duration:
-                self._approach_from = self.p_cmd.copy()
+                self._approach_from = self.p_cmd - self._scrub
                 self.contact_model.clear()
                 self._set_phase(Phase.APPROACH, 'force estimate re-zeroed')
         elif self.phase == Phase.CONTACT:
@@ -437,7 +491,7 @@ class ImpedanceController:
                     self._start_stroke(self._stroke + 1)
                 else:
                     self.lift_time = t
-                    start = self.p_cmd.copy()
+                    start = self.p_cmd - self._scrub
                     top = np.array([*start[:2], c.table_height + c.lift_height])
                     self._line = Line(start, top, c.lift_speed, c.wipe_acceleration)
                     self.force_reference = 0.0
@@ -664,7 +718,8 @@ class ImpedanceController:
         c = self.config
         a, b = np.array(c.wipe_start), np.array(c.wipe_end)
         start, end = (a, b) if index % 2 == 0 else (b, a)
-        self._line = Line(self.p_cmd[:2].copy() if index == 0 else start, end, c.wipe_speed,
+        here = (self.p_cmd - self._scrub)[:2]
+        self._line = Line(here if index == 0 else start, end, c.wipe_speed,
                           c.wipe_acceleration)
         self._stroke = index
         if self.phase != Phase.WIPE:

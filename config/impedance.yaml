@@ -91,7 +91,7 @@ ssarm_impedance:
     # (docs/impedance.md, "Joint friction").
     admittance:
       mass: 1.0         # kg
-      damping: 300.0    # N s/m
+      damping: 150.0    # N s/m (300 before the lead of rate_gain: its phase allows a faster loop)
       estimated_damping: 1200.0  # N s/m with feedback estimated (0: damping): a slower force
       #                            loop passes less of the estimate's noise (docs/impedance.md)
       stiffness: 0.0    # N/m
@@ -121,10 +121,12 @@ ssarm_impedance:
     tracking:
       gain: 0.5           # 0: off
       time_constant: 0.5  # s
-    # What the gain check assumes of the inner loop (the sim's servo: ~60 rad/s, damping ~0.9).
+    # What the gain check assumes of the inner loop: the sim's servo as measured from the tool's
+    # height command to its height in contact (fitted 87-88 rad/s, damping 1.36-1.38, plus one
+    # sample; 60 rad/s / 0.9 until 2026-12-15 was per joint on the nominal inertia).
     inner_loop:
-      natural_frequency: 60.0  # rad/s
-      damping_ratio: 0.9
+      natural_frequency: 88.0  # rad/s
+      damping_ratio: 1.35
       delay: 10         # samples of force feedback delay (the estimator filter: ~8 ms)
 
     # --- inverse kinematics (damped least squares + null-space task) -------------------------

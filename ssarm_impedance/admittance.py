@@ -10,8 +10,12 @@ Default law (admittance with integral action)::
 
 Pressing too hard (F_n > F_d) moves the desired position out of the surface. The integral force
 u_i removes the steady-state force error that K (and any unmodelled servo compliance) would
-otherwise leave. The law is discretised at the control period with semi-implicit Euler; the
-gains are accepted only if that discrete update, closed around a contact of stiffness k_e, a
+otherwise leave. A phase lead can be added to the offset: x + K_r r, r the (optionally
+low-passed) rate of the measured F_n (:attr:`AdmittanceGains.rate_gain`; of the measurement, not
+of the error, so a change of F_d does not kick it): it adds phase where the servo and the
+surface lag, so the loop damps what rings above its crossover (a backlashed shaft, say).
+The law is discretised at the control period with semi-implicit Euler; the gains are accepted
+only if that discrete update, closed around a contact of stiffness k_e (and damping d_e), a
 model of the inner position loop and the feedback delay, is stable (:func:`validate_gains`).
 
 Tracking correction (:class:`TrackingCorrection`): the servo's own error along the normal,
@@ -46,6 +50,8 @@ class AdmittanceGains:
     integral_gain: float = 0.0     # K_i [1/s]: u_i' = K_i (F_n - F_d); with K_d = 0 it would
     #                                make the loop type 2, which hunts against stiction
     max_offset: float = 0.03       # |x| limit [m]; the integral stops winding up at the limit
+    rate_gain: float = 0.0         # K_r [m s/N]: the offset gets K_r r, r = dF_n/dt
+    rate_time_constant: float = 0.0  # [s] first-order low-pass of r (0: the plain difference)
 
 
 @dataclass(frozen=True)
@@ -54,11 +60,14 @@ class InnerLoop:
 
     The joint servo, seen from the tool along the normal, as a second-order lag (natural
     frequency, damping ratio), and the delay of the force feedback in samples (one for the
-    sample-and-hold, more for a filtering estimator).
+    sample-and-hold, more for a filtering estimator). The defaults are the simulated arm's servo
+    as measured from the tool's height command to its height in contact at the wiping pose (a
+    second-order lag with one sample of delay fitted at 4-60 Hz: 87-88 rad/s, damping 1.36-1.38
+    over three runs; docs/impedance.md, "F/T sensor in the loop under backlash").
     """
 
-    natural_frequency: float = 60.0   # [rad/s]
-    damping_ratio: float = 0.9
+    natural_frequency: float = 88.0   # [rad/s]
+    damping_ratio: float = 1.35
     delay: int = 1                    # [samples]
 
 
@@ -97,15 +106,20 @@ class TrackingFilter:
 
 def closed_loop_matrix(gains: AdmittanceGains, dt: float, environment_stiffness: float,
                        inner: InnerLoop | None = None,
-                       tracking: TrackingCorrection | None = None) -> np.ndarray:
+                       tracking: TrackingCorrection | None = None,
+                       environment_damping: float = 0.0) -> np.ndarray:
     """Return the discrete closed-loop transition matrix of the force loop at period dt.
 
     States: integral force u_i (only when K_i > 0), offset x and rate v of the admittance; tool
     position z and rate w of the servo tracking its command (semi-implicit Euler, like the
     admittance); the low-passed tracking error h of the tracking correction (only when its gain
-    is > 0: the command is then x + g (x_prev - z - h)); `delay` samples of measured force. The
-    contact is a spring of stiffness k_e, so the force error is -k_e z plus constants, which do
-    not affect stability.
+    is > 0: the command is then r + g (r_prev - z - h), r the force law's reference);
+    `delay` samples of measured force; with a rate gain K_r > 0 the previous fed-back force and
+    the low-passed rate q of the fed-back force (the reference is then x + K_r q, as
+    :meth:`Admittance.lead` computes it). The contact is a spring of stiffness k_e with a damper
+    d_e (`environment_damping`: a force sensor measures the damper's force too, and the rate
+    term differentiates it), so the force error is -k_e z - d_e w plus constants, which do not
+    affect stability.
     """
     inner = inner or InnerLoop()
     tracking = tracking or TrackingCorrection(gain=0.0)
@@ -114,41 +128,57 @@ def closed_loop_matrix(gains: AdmittanceGains, dt: float, environment_stiffness:
                            inner.delay)
     g = tracking.gain
     alpha = min(dt / tracking.time_constant, 1.0) if tracking.time_constant > 0.0 else 0.0
-    n = 6 + delay
+    kr, beta = gains.rate_gain, _rate_filter_weight(gains.rate_time_constant, dt)
+    de = environment_damping
+    n = 8 + delay
     unit = np.eye(n)
     iu, ix, iv, iz, iw, ih = range(6)
-    error = -ke * unit[iz] if delay == 0 else unit[6 + delay - 1]
+    ip, iq = 6 + delay, 7 + delay   # previous fed-back force, its low-passed rate
+    measured = -ke * unit[iz] - de * unit[iw]
+    error = measured if delay == 0 else unit[6 + delay - 1]
     a = np.zeros((n, n))
     a[iu] = unit[iu] + ki * dt * error
     accel = (error + a[iu] - b * unit[iv] - k * unit[ix]) / m
     a[iv] = unit[iv] + dt * accel
     a[ix] = unit[ix] + dt * a[iv]
-    tracking_error = unit[ix] - unit[iz]   # last cycle's reference minus the position now
+    a[ip] = error
+    a[iq] = unit[iq] + beta * ((error - unit[ip]) / dt - unit[iq])
+    # last cycle's reference (the law's offset and its lead) minus the position now
+    tracking_error = unit[ix] + kr * unit[iq] - unit[iz]
     a[ih] = unit[ih] + alpha * (tracking_error - unit[ih])
-    command = a[ix] + g * (tracking_error - a[ih])
+    command = a[ix] + kr * a[iq] + g * (tracking_error - a[ih])
     a[iw] = unit[iw] + dt * (wn * wn * (command - unit[iz]) - 2.0 * zeta * wn * unit[iw])
     a[iz] = unit[iz] + dt * a[iw]
     if delay > 0:
-        a[6] = -ke * unit[iz]
+        a[6] = -ke * unit[iz] - de * unit[iw]
         for d in range(1, delay):
             a[6 + d] = unit[6 + d - 1]
-    # A state that nothing feeds back (u_i without K_i, h without the correction) is a constant,
-    # not a mode of the loop.
-    keep = [i for i in range(n) if not (i == iu and ki == 0.0) and not (i == ih and g == 0.0)]
+    # A state that nothing feeds back (u_i without K_i, h without the correction, the rate
+    # without K_r) is a constant, not a mode of the loop.
+    keep = [i for i in range(n) if not (i == iu and ki == 0.0) and not (i == ih and g == 0.0)
+            and not (i in (ip, iq) and kr == 0.0)]
     return a[np.ix_(keep, keep)]
+
+
+def _rate_filter_weight(time_constant: float, dt: float) -> float:
+    """Weight of the new sample in the rate's low-pass (backward Euler; 1: no filter)."""
+    return dt / (time_constant + dt) if time_constant > 0.0 else 1.0
 
 
 def spectral_radius(gains: AdmittanceGains, dt: float, environment_stiffness: float,
                     inner: InnerLoop | None = None,
-                    tracking: TrackingCorrection | None = None) -> float:
+                    tracking: TrackingCorrection | None = None,
+                    environment_damping: float = 0.0) -> float:
     """Return the largest eigenvalue magnitude of :func:`closed_loop_matrix`."""
-    matrix = closed_loop_matrix(gains, dt, environment_stiffness, inner, tracking)
+    matrix = closed_loop_matrix(gains, dt, environment_stiffness, inner, tracking,
+                                environment_damping)
     return float(np.max(np.abs(np.linalg.eigvals(matrix))))
 
 
 def validate_gains(gains: AdmittanceGains, dt: float, environment_stiffness: float,
                    inner: InnerLoop | None = None,
-                   tracking: TrackingCorrection | None = None) -> list[str]:
+                   tracking: TrackingCorrection | None = None,
+                   environment_damping: float = 0.0) -> list[str]:
     """Return the reasons why the gains are unusable at period dt (empty list: accepted)."""
     inner = inner or InnerLoop()
     tracking = tracking or TrackingCorrection(gain=0.0)
@@ -158,7 +188,9 @@ def validate_gains(gains: AdmittanceGains, dt: float, environment_stiffness: flo
               'control_period': dt, 'environment_stiffness': environment_stiffness,
               'inner_loop.natural_frequency': inner.natural_frequency,
               'inner_loop.damping_ratio': inner.damping_ratio,
-              'tracking.gain': tracking.gain, 'tracking.time_constant': tracking.time_constant}
+              'tracking.gain': tracking.gain, 'tracking.time_constant': tracking.time_constant,
+              'rate_gain': gains.rate_gain, 'rate_time_constant': gains.rate_time_constant,
+              'environment_damping': environment_damping}
     for name, value in values.items():
         if not math.isfinite(value):
             reasons.append(f'{name} must be finite, got {value}')
@@ -168,20 +200,25 @@ def validate_gains(gains: AdmittanceGains, dt: float, environment_stiffness: flo
                  'inner_loop.natural_frequency', 'inner_loop.damping_ratio'):
         if values[name] <= 0.0:
             reasons.append(f'{name} must be > 0, got {values[name]}')
-    for name in ('stiffness', 'integral_gain', 'tracking.gain', 'tracking.time_constant'):
+    for name in ('stiffness', 'integral_gain', 'tracking.gain', 'tracking.time_constant',
+                 'rate_gain', 'rate_time_constant', 'environment_damping'):
         if values[name] < 0.0:
             reasons.append(f'{name} must be >= 0, got {values[name]}')
     if not 0 <= inner.delay <= 200:
         reasons.append(f'inner_loop.delay must be within [0, 200] samples, got {inner.delay}')
     if reasons:
         return reasons
-    rho = spectral_radius(gains, dt, environment_stiffness, inner, tracking)
+    # The surface's damping is known as a bound: it steadies the slow modes and raises the force
+    # rate that the lead feeds back, so the loop must be stable without it and with all of it.
+    rho = max(spectral_radius(gains, dt, environment_stiffness, inner, tracking, damping)
+              for damping in {0.0, environment_damping})
     if not rho < STABILITY_MARGIN:
         reasons.append(
             f'unstable at dt={dt:g} s against a contact of {environment_stiffness:g} N/m '
-            f'behind a {inner.natural_frequency:g} rad/s servo and {inner.delay} samples of '
-            f'delay (tracking gain {tracking.gain:g}): spectral radius {rho:.4f} >= '
-            f'{STABILITY_MARGIN}; increase damping, or lower integral_gain or tracking.gain')
+            f'and {environment_damping:g} N s/m behind a {inner.natural_frequency:g} rad/s '
+            f'servo and {inner.delay} samples of delay (tracking gain {tracking.gain:g}, rate '
+            f'gain {gains.rate_gain:g}): spectral radius {rho:.4f} >= {STABILITY_MARGIN}; '
+            'increase damping, or lower integral_gain, tracking.gain or rate_gain')
     return reasons
 
 
@@ -199,10 +236,27 @@ class Admittance:
         self.x = 0.0      # offset along the normal [m]
         self.v = 0.0      # its rate [m/s]
         self.u_i = 0.0    # integral force [N]
+        self.rate = 0.0   # low-passed rate of the fed-back force [N/s] (the lead)
+        self._last_force: float | None = None
 
     def reset(self, x: float = 0.0, v: float = 0.0, integral_force: float = 0.0) -> None:
         """Restart from offset x, rate v and integral force (bumpless start: pass the motion)."""
         self.x, self.v, self.u_i = float(x), float(v), float(integral_force)
+        self.rate, self._last_force = 0.0, None
+
+    def lead(self, force: float, dt: float) -> float:
+        """Advance the rate of the fed-back force F_n [N] by dt; return the lead K_r r [m].
+
+        Once per control cycle, with its whole dt (added to the offset of :meth:`update`). It
+        starts at zero after a reset (bumpless); a gain change moves it by the change times the
+        rate (at steady state the rate is the noise of the force: micrometres).
+        """
+        g = self.gains
+        if self._last_force is not None and dt > 0.0:
+            beta = _rate_filter_weight(g.rate_time_constant, dt)
+            self.rate += beta * ((force - self._last_force) / dt - self.rate)
+        self._last_force = float(force)
+        return g.rate_gain * self.rate
 
     def set_gains(self, gains: AdmittanceGains) -> None:
         """Switch gains without a jump in the commanded offset or its equilibrium.

@@ -165,7 +165,8 @@ PARAMS: dict[str, Param] = {
     'retract.distance': Param(0.05, 'retreat along the normal after an over-force [m]'),
     'retract.speed': Param(0.05, 'retreat speed after an over-force [m/s]'),
     'admittance.mass': Param(AdmittanceGains.mass, 'admittance mass M_d [kg]'),
-    'admittance.damping': Param(AdmittanceGains.damping, 'admittance damping B_d [N s/m]'),
+    'admittance.damping': Param(150.0, 'admittance damping B_d [N s/m] (with the lead of '
+                                'admittance.rate_gain; 300 without it)'),
     'admittance.estimated_damping': Param(1200.0, 'admittance damping with feedback estimated '
                                           '[N s/m]: a slower force loop passes less of the '
                                           'estimate\'s noise (0: admittance.damping)',
@@ -480,7 +481,9 @@ def validate(config: ImpedanceConfig, n_joints: int | None = None,
     for key in positive:
         if getattr(c, key) <= 0.0:
             reasons.append(f'{_param(key)} must be > 0, got {getattr(c, key)}')
-    for key in ('wipe_settle_time', 'tare_height', 'tare_duration', 'tare_settle_time'):
+    for key in ('wipe_settle_time', 'tare_height', 'tare_duration', 'tare_settle_time',
+                'admittance_rate_gain', 'admittance_estimated_rate_gain',
+                'admittance_rate_time_constant'):
         if getattr(c, key) < 0.0:
             reasons.append(f'{_param(key)} must be >= 0, got {getattr(c, key)}')
     if c.tare_height >= c.approach_height:

@@ -148,7 +148,8 @@ def test_eq_41_as_printed_has_no_memory_and_settles_on_half_the_force() -> None:
 
 
 def run_sticky_loop(gains: AdmittanceGains, steps: int, band: float = 5e-5,
-                    tracking: TrackingCorrection | None = None) -> np.ndarray:
+                    tracking: TrackingCorrection | None = None,
+                    inner: InnerLoop | None = None) -> np.ndarray:
     """Run the loop of run_loop with a sticking joint between the servo and the tool.
 
     The tool moves only once the servo's position is more than `band` away from it (stiction
@@ -157,7 +158,7 @@ def run_sticky_loop(gains: AdmittanceGains, steps: int, band: float = 5e-5,
     With a tracking correction the command is x + correction(last x - tool position), as in the
     controller.
     """
-    inner = InnerLoop()
+    inner = inner or InnerLoop()
     law = Admittance(gains)
     correction = TrackingFilter(tracking or TrackingCorrection(gain=0.0))
     servo = rate = tool = force = 0.0
@@ -188,11 +189,16 @@ def test_a_type_2_loop_hunts_against_stiction_and_the_default_settles() -> None:
     assert np.ptp(settled) < 1e-3 and np.abs(settled - F_D).max() < 0.01
 
 
-def test_the_tracking_correction_crosses_the_stiction_band_sooner() -> None:
-    without = run_sticky_loop(AdmittanceGains(), 6000)
-    with_it = run_sticky_loop(AdmittanceGains(), 6000, tracking=TrackingCorrection())
+@pytest.mark.parametrize('inner, share', [
+    (InnerLoop(), 0.9),   # the simulated arm's servo (88 rad/s): it crosses the band itself soon
+    (InnerLoop(natural_frequency=60.0, damping_ratio=0.9), 0.2),   # a slower servo
+])
+def test_the_tracking_correction_crosses_the_stiction_band_sooner(inner, share) -> None:
+    without = run_sticky_loop(AdmittanceGains(), 6000, inner=inner)
+    with_it = run_sticky_loop(AdmittanceGains(), 6000, tracking=TrackingCorrection(),
+                              inner=inner)
     window = slice(2000, 5000)
-    assert np.abs(with_it[window] - F_D).mean() < 0.2 * np.abs(without[window] - F_D).mean()
+    assert np.abs(with_it[window] - F_D).mean() < share * np.abs(without[window] - F_D).mean()
     assert np.abs(with_it[-1000:] - F_D).max() < 1e-3
 
 

@@ -20,6 +20,7 @@ COMPONENTS = ('force', 'wrench')
 WRENCH_NAMES = ('fx', 'fy', 'fz', 'tx', 'ty', 'tz')   # components: a subset, e.g. [fz]
 FRAMES = ('base', 'tool')
 NODE_NAME = 'ssarm_estimator'
+STICK_SCALE = 2.0   # stick velocity / Coulomb velocity of the friction model (stick_velocity_of)
 
 
 @dataclass(frozen=True)
@@ -46,7 +47,7 @@ class EstimatorConfig:
     stiction_torque: tuple[float, ...] = ()
     stiction_memory: bool = False
     # rad/s: the velocity scale of sticking, the stiction band's weight exp(-(qd / v)^2)
-    # (kalman, contact.py); 0: from the friction model and the velocity noise (kalman.py).
+    # (kalman, contact.py); 0: twice the friction model's Coulomb velocity (stick_velocity_of).
     stick_velocity: float = 0.0
     uncertain_force_std: float = 1.0
     # kalman: a step of the wrench (contact made or broken) detected from the innovation.
@@ -132,8 +133,7 @@ class EstimatorConfig:
                              f'{list(self.calibration_friction_velocities)}')
         if not (math.isfinite(self.stick_velocity) and self.stick_velocity >= 0.0):
             raise ValueError(f'stick_velocity must be a non-negative finite number (rad/s; 0: '
-                             f'from the friction model and the velocity noise), got '
-                             f'{self.stick_velocity}')
+                             f'from the friction model), got {self.stick_velocity}')
         _one_of('frame', self.frame, FRAMES)
         if not (math.isfinite(self.jump_false_alarm) and 0.0 < self.jump_false_alarm < 1.0):
             raise ValueError(f'jump_false_alarm must be a probability in (0, 1) (per sample), '
@@ -241,6 +241,21 @@ class EstimatorConfig:
         data = self.to_dict()
         data.update(changes)
         return EstimatorConfig.from_dict(data)
+
+
+def stick_velocity_of(config: EstimatorConfig, coulomb_velocity: float) -> float:
+    """The velocity scale of sticking, rad/s: `stick_velocity`, or if 0 derived (docs 2c).
+
+    Derived: STICK_SCALE x the Coulomb velocity v_c of the calibrated friction model, the
+    width of its smooth sign tanh(qd / v_c). Beyond 2 v_c (tanh 2 = 0.96) the model has
+    committed to the sliding direction and its Coulomb + Stribeck curve is the friction of a
+    sliding joint, however slow (the Stribeck velocity is a sliding joint's scale, not a stuck
+    one's); below it the model interpolates the sign and the joint may stick: its friction is
+    then anything within the band.
+    """
+    if config.stick_velocity > 0.0:
+        return float(config.stick_velocity)
+    return STICK_SCALE * float(coulomb_velocity)
 
 
 def joint_vector(values: tuple[float, ...], n: int, name: str) -> np.ndarray:

@@ -51,9 +51,12 @@ import math
 import numpy as np
 
 from ssarm_force_estimator.estimation.calibration import check_configurations
-from ssarm_force_estimator.estimation.config import EstimatorConfig, joint_vector
+from ssarm_force_estimator.estimation.config import (
+    EstimatorConfig,
+    joint_vector,
+    stick_velocity_of,
+)
 from ssarm_force_estimator.estimation.filters import lowpass_alpha, lowpass_noise_factor
-from ssarm_force_estimator.estimation.kalman import stick_velocity_of
 
 NOMINAL_DT = 1e-3   # s: the sample time the noise variances refer to (as the estimator's)
 

@@ -28,7 +28,11 @@ from statistics import NormalDist
 import numpy as np
 
 from ssarm_force_estimator.estimation.compensation import Signals
-from ssarm_force_estimator.estimation.config import WRENCH_NAMES, EstimatorConfig
+from ssarm_force_estimator.estimation.config import (
+    WRENCH_NAMES,
+    EstimatorConfig,
+    stick_velocity_of,
+)
 from ssarm_force_estimator.estimation.estimator import Estimator, joint_vector
 from ssarm_force_estimator.estimation.kernels import (
     acceleration_dynamics_kalman,
@@ -42,7 +46,6 @@ from ssarm_force_estimator.estimation.projection import damping, input_matrix
 from ssarm_force_estimator.model import RobotModel
 
 NOMINAL_DT = 1e-3
-STICK_SCALE = 2.0   # stick velocity / Coulomb velocity of the friction model (stick_velocity_of)
 
 
 def chi_square_quantile(dof: int, tail: float) -> float:
@@ -71,21 +74,6 @@ def chi_square_quantile(dof: int, tail: float) -> float:
         else:
             high = mid
     return 0.5 * (low + high)
-
-
-def stick_velocity_of(config: EstimatorConfig, coulomb_velocity: float) -> float:
-    """The velocity scale of sticking, rad/s: `stick_velocity`, or if 0 derived (docs 2c).
-
-    Derived: STICK_SCALE x the Coulomb velocity v_c of the calibrated friction model, the
-    width of its smooth sign tanh(qd / v_c). Beyond 2 v_c (tanh 2 = 0.96) the model has
-    committed to the sliding direction and its Coulomb + Stribeck curve is the friction of a
-    sliding joint, however slow (the Stribeck velocity is a sliding joint's scale, not a stuck
-    one's); below it the model interpolates the sign and the joint may stick: its friction is
-    then anything within the band.
-    """
-    if config.stick_velocity > 0.0:
-        return float(config.stick_velocity)
-    return STICK_SCALE * float(coulomb_velocity)
 
 
 class KalmanEstimator(Estimator):

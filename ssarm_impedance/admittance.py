@@ -242,7 +242,7 @@ class Admittance:
     def reset(self, x: float = 0.0, v: float = 0.0, integral_force: float = 0.0) -> None:
         """Restart from offset x, rate v and integral force (bumpless start: pass the motion)."""
         self.x, self.v, self.u_i = float(x), float(v), float(integral_force)
-        self.rate, self._last_force = 0.0, None
+        self.restart_lead()
 
     def lead(self, force: float, dt: float) -> float:
         """Advance the rate of the fed-back force F_n [N] by dt; return the lead K_r r [m].
@@ -257,6 +257,10 @@ class Admittance:
             self.rate += beta * ((force - self._last_force) / dt - self.rate)
         self._last_force = float(force)
         return g.rate_gain * self.rate
+
+    def restart_lead(self) -> None:
+        """Forget the last force: after a gap (a watchdog hold) its change is not a rate."""
+        self.rate, self._last_force = 0.0, None
 
     def set_gains(self, gains: AdmittanceGains) -> None:
         """Switch gains without a jump in the commanded offset or its equilibrium.

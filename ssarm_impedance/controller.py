@@ -418,6 +418,7 @@ class ImpedanceController:
             if self.phase == Phase.HOLD:
                 held = self._held_phase or Phase.MOVE_TO_START
                 self._event('info', 'wrench fresh again: resuming')
+                self.admittance.restart_lead()   # the force's change over the gap: no rate
                 phase_start = self._phase_start
                 self._set_phase(held, 'wrench fresh')
                 self._phase_start = phase_start

@@ -189,3 +189,35 @@ def test_the_node_declares_the_lead_with_ranges_and_rejects_bad_values(ros_conte
         assert node.get_parameter('admittance.rate_gain').value == 1e-6
     finally:
         node.destroy_node()
+
+
+def test_the_lead_restarts_after_a_watchdog_hold(model, arm) -> None:
+    # While the wrench is stale the controller holds; the force moved meanwhile (here by
+    # 0.5 N). Its difference over the gap is not a rate: the lead restarts on resuming, so the
+    # height command does not jump by K_r x 0.5 N / 1 ms (0.65 mm) when the wrench is back.
+    from ssarm_impedance.controller import ImpedanceController, Phase
+
+    config = ImpedanceConfig(feedback='ft_sensor', wipe_start=(0.45, -0.03),
+                             wipe_end=(0.45, 0.03), approach_height=0.01,
+                             wipe_settle_time=0.2, lift_height=0.02)
+    controller = ImpedanceController(model, config)
+    frozen: float | None = None
+    heights, phases = [], []
+    for k in range(12000):
+        t = k * DT
+        out_phase = controller.phase
+        if out_phase == Phase.WIPE and frozen is None and controller._clock > 0.0:
+            frozen = t
+        stale = frozen is not None and frozen <= t < frozen + 0.1
+        force = arm.force() + (0.5 if frozen is not None and t >= frozen else 0.0)
+        out = controller.step(t, arm.q, force, frozen if stale else t)
+        arm.step(out.q, DT)
+        heights.append(out.target[2])
+        phases.append(out.phase)
+        if out.phase in (Phase.DONE, Phase.ERROR):
+            break
+    assert Phase.HOLD in phases and phases[-1] == Phase.DONE
+    resume = next(i for i in range(1, len(phases))
+                  if phases[i - 1] == Phase.HOLD and phases[i] != Phase.HOLD)
+    jump = abs(heights[resume] - heights[resume - 1])
+    assert jump < 0.05e-3

@@ -26,8 +26,8 @@ ssarm_estimator:
     #                              measures (lag-2 covariance of the residual's difference)
     learn_disturbance_noise: true  # replace disturbance_variance by the white joint torque
     #                                a free-motion calibration measures (docs/calibration.md)
-    # A joint slower than stribeck_velocity may stick; its friction is then anything within
-    # +- its stiction band: a torque variance band^2 / 3 x exp(-(qd / stribeck_velocity)^2),
+    # A joint slower than stick_velocity may stick; its friction is then anything within
+    # +- its stiction band: a torque variance band^2 / 3 x exp(-(qd / stick_velocity)^2),
     # so the filter leans on the joints that move (docs/estimator.md, section 2c).
     stiction_uncertainty: true
     stiction_torque: []          # N m per joint (1 or n values); empty: the calibrated Coulomb

@@ -64,7 +64,7 @@ DESCRIPTIONS = {
     'filter_order': 'number of first-order sections of that low-pass (1 or 2)',
     'components': '[force] (3 components, n >= 3) | [wrench] (6, n >= 6) | names of fx fy fz '
                   'tx ty tz, e.g. [fz] for a contact of known normal',
-    'stiction_uncertainty': 'a joint slower than stribeck_velocity may stick: its friction is '
+    'stiction_uncertainty': 'a joint slower than stick_velocity may stick: its friction is '
                             'a torque uncertainty within +- its stiction band (kalman)',
     'stiction_torque': 'stiction band per joint, N m (1 or n values; empty: the calibrated '
                        'Coulomb + Stribeck)',

@@ -66,20 +66,29 @@ HEAD_SAMPLES = 16   # the window's length in samples: from the median step of th
 # the pair (v_c, v_s >= v_c) whose cross-validated residual is least (calibration_friction_
 # velocities; the configured pair always competes).
 FRICTION_VELOCITIES = (0.0025, 0.005, 0.01, 0.02, 0.05)
-# Velocity reversals are left out of the fit: joint i's equation is dropped where it does not
-# slide, |L[tanh(qd_i / v)]| < SLIDING (v the smallest Coulomb velocity, candidate or
-# configured; L the residual's low-pass: it moved faster than ~1.5 v over the filter's memory),
-# if it slid within the last REVERSAL s. Near a reversal the friction is not the static curve
-# (pre-sliding, a joint held by stiction, friction lagging the velocity): fitted there the
-# Stribeck term came out narrow and 1.6-2.3x too high (LuGre; docs/calibration.md). A joint
-# at rest for longer (one that hardly moves) keeps its equations: they carry the gravity and
-# offsets; dropped, a nearly still wrist joint cost the xArm6 2.0 -> 7.1 %.
-# OFF (0.0) by default: with 0.9 cases B / D get the simulator's stiction and Stribeck
-# velocity, but Table 2's B / D and the 1 s start-up fits lose (docs/calibration.md, "Friction
-# near velocity reversals"): the kalman's stiction weight exp(-(qd / v_s)^2) then needs the
-# stick velocity scale, not the Stribeck velocity (kalman.py / contact.py, not changed here).
+# Velocity reversals (SLIDING > 0): joint i's equations where it does not slide, |L[tanh(qd_i /
+# v)]| < SLIDING (v the smallest Coulomb velocity, candidate or configured; L the residual's
+# low-pass: it moved faster than ~1.5 v over the filter's memory), if it slid within the last
+# REVERSAL s (a start counts as a reversal), are kept apart from its sliding ones (rows n + i
+# of the normal equations). Near a reversal the friction is not the static curve (pre-sliding,
+# a joint held by stiction, friction lagging the velocity): fitted there the Stribeck term
+# came out narrow and 1.6-2.3x too high (LuGre; docs/calibration.md). The friction shape and
+# the first pass are fitted on the sliding equations; the near-reversal ones then count as
+# much as a sliding one times how well that fit predicts them, held out, against how well it
+# predicts held-out sliding ones (`_reversal_ratio`, at most 1; with fewer than
+# REVERSAL_BLOCKS blocks, a short window, 1: too little to judge, nothing down-weighted). A
+# joint at rest for longer (one that hardly moves) keeps its equations as sliding ones: they
+# carry the gravity and offsets; dropped, a nearly still wrist joint cost the xArm6 2.0 ->
+# 7.1 %. REVERSAL_WEIGHTING False drops them (weight 0).
+# OFF (0.0) by default: with 0.9 cases B / D get the simulator's stiction band and Stribeck
+# velocity (contact B 40/40 within 20 ms), but Table 2's B / D lose (5.00 / 5.47 -> 5.34 /
+# 6.16 %): the estimator compensates friction with the static curve, and near reversals the
+# curve fitted on every equation predicts LuGre's torque better (docs/calibration.md,
+# "Friction near velocity reversals").
 SLIDING = 0.0
 REVERSAL = 0.5
+REVERSAL_WEIGHTING = True
+REVERSAL_BLOCKS = 6
 
 
 class Regressor:
@@ -321,14 +330,23 @@ class Regressor:
 class _Block:
     """Per-joint normal equations of one time block of samples."""
 
-    normal: np.ndarray      # (n, p, p) sum Y_i^T Y_i per joint i
-    rhs: np.ndarray         # (n, p) sum Y_i^T r_i
-    square: np.ndarray      # (n,) sum r_i^2
+    normal: np.ndarray      # (R, p, p) sum Y_i^T Y_i per row i (a joint, or a joint's group)
+    rhs: np.ndarray         # (R, p) sum Y_i^T r_i
+    square: np.ndarray      # (R,) sum r_i^2
     count: int = 0
+    samples: np.ndarray | None = None   # (R,) samples per row (None: `count` each)
+
+    def row_counts(self) -> np.ndarray:
+        """Samples behind each row's equations (R,)."""
+        if self.samples is not None:
+            return self.samples
+        return np.full(self.square.shape[0], float(self.count))
 
     def merge(self, other: _Block) -> _Block:
+        samples = (None if self.samples is None and other.samples is None
+                   else self.row_counts() + other.row_counts())
         return _Block(self.normal + other.normal, self.rhs + other.rhs,
-                      self.square + other.square, self.count + other.count)
+                      self.square + other.square, self.count + other.count, samples)
 
 
 @dataclass
@@ -352,6 +370,9 @@ class FitReport:
     coulomb_velocity: float = float('nan')    # the friction shape velocities fitted with
     stribeck_velocity: float = float('nan')
     friction_errors: dict = field(default_factory=dict)   # (v_c, v_s): held-out error share
+    # (n,) what a joint's near-reversal equation counted against a sliding one (1: as much;
+    # SLIDING, `CalibrationFit._reversal_ratio`); None: no reversal test.
+    reversal_weight: np.ndarray | None = None
 
 
 class CalibrationFit:
@@ -371,6 +392,12 @@ class CalibrationFit:
         # The candidate friction shapes' columns ride along in the normal equations.
         self.extra = (len(regressor._coulombs) + len(pairs)) if pairs else 0
         self.n = n
+        # Rows of the normal equations: one per joint; with the reversal test (SLIDING) two,
+        # joint i's sliding equations (row i) and those near a reversal (row n + i), weighted
+        # each by what the model leaves unexplained on it (`_row_weights`).
+        self.grouped = bool(regressor is not None and 'coulomb' in regressor.terms
+                            and SLIDING > 0.0)
+        self.rows = 2 * n if self.grouped else n
         self.ridge = ridge
         self.mass_matrices = mass_matrices
         self.report: FitReport | None = None
@@ -391,9 +418,10 @@ class CalibrationFit:
         # the prior weight and the friction shape (None: `blocks`); the solve uses `blocks`.
         self.score_blocks: list[_Block] | None = None
 
-    def _new_block(self, size: int | None = None) -> _Block:
-        n, p = self.n, self.size + self.extra if size is None else size
-        return _Block(np.zeros((n, p, p)), np.zeros((n, p)), np.zeros(n))
+    def _new_block(self, size: int | None = None, rows: int | None = None) -> _Block:
+        r = self.rows if rows is None else rows
+        p = self.size + self.extra if size is None else size
+        return _Block(np.zeros((r, p, p)), np.zeros((r, p)), np.zeros(r), 0, np.zeros(r))
 
     def add(self, regressor: np.ndarray, target: np.ndarray,
             shapes: np.ndarray | None = None, dt: np.ndarray | None = None) -> None:
@@ -411,29 +439,38 @@ class CalibrationFit:
         keep = None if dt is None else self._sliding(regressor, shapes, dt)
         if self.extra:
             regressor = np.concatenate([regressor, shapes], axis=-1)
-        if keep is not None:   # a zero row is the valid equation 0 = 0 (averages stay valid)
-            regressor = regressor * keep[..., None]
-            target = target * keep
+        member = None   # (N, rows): the samples behind each row's equations
+        if self.grouped and dt is not None:
+            # Joint i's equation goes to row i where it slides, to row n + i near a reversal;
+            # the other row gets 0 = 0 (a zero row: averages stay valid equations).
+            sliding = (np.ones((count, self.n)) if keep is None
+                       else np.asarray(keep, dtype=float))
+            member = np.concatenate([sliding, 1.0 - sliding], axis=1)
+            regressor = np.concatenate([regressor * sliding[..., None],
+                                        regressor * (1.0 - sliding)[..., None]], axis=1)
+            target = np.concatenate([target * sliding, target * (1.0 - sliding)], axis=1)
         if dt is None:
             self._add_equations(regressor, target, np.ones(count, dtype=np.int64))
             return
+        if member is None:
+            member = np.ones((count, regressor.shape[1]))
         if self._window is None:   # its length: from the median step of the first samples
-            self._head.append((regressor, target, np.asarray(dt, dtype=float)))
+            self._head.append((regressor, target, np.asarray(dt, dtype=float), member))
             if sum(part[0].shape[0] for part in self._head) < HEAD_SAMPLES:
                 self._head[-1] = tuple(np.array(x) for x in self._head[-1])   # kept: a copy
                 return
             self._start_windows()
             return
-        self._add_windowed(regressor, target)
+        self._add_windowed(regressor, target, member)
 
     def _sliding(self, regressor: np.ndarray, shapes: np.ndarray | None, dt: np.ndarray
                  ) -> np.ndarray | None:
-        """Return the equations (N, n) kept: not within a velocity reversal (None: all).
+        """Return the sliding equations (N, n): not within a velocity reversal (None: all).
 
         Joint i slides where |L[tanh(qd_i / v)]| >= SLIDING, from the low-passed Coulomb column
         of the smallest Coulomb velocity v (a candidate's, else the configured one); a sample
-        where it does not is dropped if it slid within the last REVERSAL s (stamp time summed
-        from dt, carried between calls). Without a Coulomb term every equation is kept.
+        where it does not is near a reversal if it slid within the last REVERSAL s (stamp time
+        summed from dt, carried between calls). Without a Coulomb term every equation slides.
         """
         reg = self.regressor
         if reg is None or 'coulomb' not in reg.terms or SLIDING <= 0.0:
@@ -468,17 +505,19 @@ class CalibrationFit:
         # Triangular weights, summing to one: a smooth low-pass (sinc^2).
         w = 1.0 - np.abs(np.arange(length) + 0.5 - 0.5 * length) / (0.5 * length)
         self._window = w / w.sum()
-        for regressor, target, _ in head:
-            self._add_windowed(regressor, target)
+        for regressor, target, _, member in head:
+            self._add_windowed(regressor, target, member)
 
-    def _add_windowed(self, regressor: np.ndarray, target: np.ndarray) -> None:
-        """Add samples as window averages (a window may span calls)."""
+    def _add_windowed(self, regressor: np.ndarray, target: np.ndarray, member: np.ndarray
+                      ) -> None:
+        """Add samples as window averages (a window may span calls); member (N, rows)."""
         count = regressor.shape[0]
         window = self._window
         length = window.size
         for k in range(0, count, 4096):   # bounded memory
             y = regressor[k:k + 4096]
             r = target[k:k + 4096]
+            m = member[k:k + 4096]
             position = (self._position + np.arange(y.shape[0])) % length
             group = (self._position + np.arange(y.shape[0])) // length
             w = window[position]
@@ -486,40 +525,46 @@ class CalibrationFit:
             sums_y = np.add.reduceat(y * w[:, None, None], starts, axis=0)
             sums_r = np.add.reduceat(r * w[:, None], starts, axis=0)
             sums_w = np.add.reduceat(w, starts)
+            sums_m = np.add.reduceat(m, starts, axis=0)
             sizes = np.diff(np.r_[starts, y.shape[0]])
             if self._pending is not None:
                 sums_y[0] += self._pending[0]
                 sums_r[0] += self._pending[1]
                 sums_w[0] += self._pending[2]
                 sizes[0] += self._pending[3]
+                sums_m[0] += self._pending[4]
             end = (self._position + y.shape[0]) % length
             complete = len(starts) if end == 0 else len(starts) - 1
             self._pending = (None if end == 0 else
-                             [sums_y[-1], sums_r[-1], sums_w[-1], int(sizes[-1])])
+                             [sums_y[-1], sums_r[-1], sums_w[-1], int(sizes[-1]), sums_m[-1]])
             self._position = end
             if complete:
                 self._add_windows(sums_y[:complete], sums_r[:complete], sums_w[:complete],
-                                  sizes[:complete])
+                                  sizes[:complete], sums_m[:complete])
 
     def _add_windows(self, sums_y: np.ndarray, sums_r: np.ndarray, sums_w: np.ndarray,
-                     sizes: np.ndarray) -> None:
+                     sizes: np.ndarray, members: np.ndarray) -> None:
         """Add window averages as equations, each weighted as the `sizes` samples it averages."""
         scale = np.sqrt(sizes) / sums_w
-        self._add_equations(sums_y * scale[:, None, None], sums_r * scale[:, None], sizes)
+        self._add_equations(sums_y * scale[:, None, None], sums_r * scale[:, None], sizes,
+                            members)
 
     def _flush(self) -> None:
         """Add the partial window (before a solve)."""
         if self._head:
             self._start_windows()
         if self._pending is not None and self._pending[2] > 0.0:
-            y, r, w, size = self._pending
-            self._add_windows(y[None], r[None], np.array([w]), np.array([size]))
+            y, r, w, size, m = self._pending
+            self._add_windows(y[None], r[None], np.array([w]), np.array([size]), m[None])
         self._pending = None
         self._position = 0
 
-    def _add_equations(self, regressor: np.ndarray, target: np.ndarray, sizes: np.ndarray
-                       ) -> None:
-        """Add equations (E, n, p + extra), (E, n) standing for `sizes` (E,) samples each."""
+    def _add_equations(self, regressor: np.ndarray, target: np.ndarray, sizes: np.ndarray,
+                       members: np.ndarray | None = None) -> None:
+        """Add equations (E, R, p + extra), (E, R) standing for `sizes` (E,) samples each.
+
+        members (E, R): the samples behind each row's equation (None: `sizes` in every row).
+        """
         count = regressor.shape[0]
         k = 0
         while k < count:
@@ -538,42 +583,106 @@ class CalibrationFit:
             take = min(take, count - k)
             y = regressor[k:k + take]
             r = target[k:k + take]
-            for i in range(self.n):
+            for i in range(y.shape[1]):
                 yi = np.ascontiguousarray(y[:, i, :])
                 block.normal[i] += yi.T @ yi
                 block.rhs[i] += yi.T @ r[:, i]
-            block.square += np.einsum('ki,ki->i', r, r)
+            block.square[:y.shape[1]] += np.einsum('ki,ki->i', r, r)
             block.count += int(filled[take - 1])
+            if block.samples is not None:
+                block.samples[:y.shape[1]] += (float(filled[take - 1]) if members is None
+                                               else members[k:k + take].sum(axis=0))
             k += take
 
     # --- solving ----------------------------------------------------------------------------
 
     def _totals(self, blocks: list[_Block]) -> _Block:
-        total = self._new_block(self.size)
+        total = self._new_block(self.size, blocks[0].square.shape[0] if blocks else None)
         for block in blocks:
             total = total.merge(block)
         return total
 
     def _project(self, block: _Block, k: int) -> _Block:
         """Return the block's normal equations for friction pair k (size p)."""
-        index = self.regressor.candidate_index(k)
-        rows = np.arange(self.n)[:, None, None]
+        count = block.square.shape[0]   # rows: joint i's are i, n + i, ... (grouped)
+        index = np.tile(self.regressor.candidate_index(k), (count // self.n, 1))
+        rows = np.arange(count)[:, None, None]
         normal = block.normal[rows, index[:, :, None], index[:, None, :]]
         rhs = np.take_along_axis(block.rhs, index, axis=1)
-        return _Block(normal, rhs, block.square.copy(), block.count)
+        samples = None if block.samples is None else block.samples.copy()
+        return _Block(normal, rhs, block.square.copy(), block.count, samples)
+
+    def _fold(self, values: np.ndarray) -> np.ndarray:
+        """Sum per-row values (R, ...) into per-joint ones (n, ...)."""
+        return values.reshape(-1, self.n, *values.shape[1:]).sum(axis=0)
+
+    def _row_weights(self, variance: np.ndarray, first: bool = False,
+                     ratio: np.ndarray | None = None) -> np.ndarray:
+        """Weights of the rows (R,) from what is unexplained on each (mean square, R).
+
+        A joint's equations near a velocity reversal (rows n + i, grouped) are left out of the
+        first pass (`first`: the model is fitted on the sliding equations); then they get the
+        joint's sliding weight times `ratio` (n,) (`_reversal_ratio`; None: 1).
+        """
+        weights = 1.0 / np.maximum(variance, 1e-12)
+        if weights.shape[0] > self.n:
+            n = self.n
+            share = np.ones(n) if ratio is None else ratio
+            if first or not REVERSAL_WEIGHTING:
+                share = np.zeros(n)
+            weights[n:] = np.tile(weights[:n] * share, weights.shape[0] // n - 1)
+        return weights
+
+    def _reversal_ratio(self, blocks: list[_Block], weights: np.ndarray, scales: np.ndarray,
+                        lam: float) -> np.ndarray:
+        """Per joint: how well the sliding equations' model predicts the near-reversal ones.
+
+        The h-block held-out fits of the first pass (sliding equations, prior weight lam)
+        predict each block's sliding rows and its near-reversal rows; the ratio of the
+        joint's held-out mean squares, sliding / reversal, capped at 1. Held out, the
+        sliding rows carry the fit's extrapolation error as the reversal rows do (a short
+        window: a different part of the motion), so what lowers the ratio is what only the
+        reversals have: friction off the static curve (LuGre's lag and pre-sliding). Too few
+        blocks to hold out, or no prior weight: 1 (no evidence, nothing down-weighted).
+        """
+        n = self.n
+        count = len(blocks)
+        if count < REVERSAL_BLOCKS or not np.isfinite(lam):
+            return np.ones(n)
+        gap = 1
+        parts = [self._scaled(b, weights, scales) for b in blocks]
+        a = sum(p[0] for p in parts)
+        g = sum(p[1] for p in parts)
+        eye = np.eye(a.shape[0])
+        square = np.zeros(blocks[0].square.shape[0])
+        samples = np.zeros_like(square)
+        for b, block in enumerate(blocks):
+            out = range(max(b - gap, 0), min(b + gap + 1, count))
+            a_t = a - sum(parts[j][0] for j in out)
+            g_t = g - sum(parts[j][1] for j in out)
+            theta = np.linalg.solve(0.5 * (a_t + a_t.T) + lam * eye, g_t) * scales
+            square += self._residual_square(block, theta)
+            samples += block.row_counts()
+        held = square / np.maximum(samples, 1.0)
+        rows = held.shape[0] // n
+        sliding, reversal = held[:n], held.reshape(rows, n)[1:].mean(axis=0)
+        return np.where(reversal > 0.0, np.minimum(sliding / np.maximum(reversal, 1e-300),
+                                                    1.0), 1.0)
 
     def _prior(self, total: _Block) -> tuple[np.ndarray, np.ndarray]:
         """Return (prior scales, first-pass joint weights) from the totals."""
         reg = self.regressor
         samples = max(total.count, 1)
-        torque_rms = np.sqrt(total.square / samples)
+        torque_rms = np.sqrt(self._fold(total.square) / samples)
         velocity_rms = np.ones(self.n)
         where = reg.slices()
         if 'viscous' in where:
             rows = np.arange(where['viscous'].start, where['viscous'].stop)
-            velocity_rms = np.sqrt(total.normal[np.arange(self.n), rows, rows] / samples)
+            normal = self._fold(total.normal)
+            velocity_rms = np.sqrt(normal[np.arange(self.n), rows, rows] / samples)
+        counts = np.maximum(total.row_counts(), 1.0)
         return (reg.prior_scales(torque_rms, velocity_rms),
-                1.0 / np.maximum(total.square / samples, 1e-12))
+                self._row_weights(total.square / counts, first=True))
 
     def _select_friction(self) -> tuple[int, dict]:
         """Return the friction pair with the least cross-validated residual, and the errors.
@@ -615,25 +724,35 @@ class CalibrationFit:
             score = [self._project(b, k) for b in score]
         total = self._totals(blocks)
         scales, weights = self._prior(total)
-        nominal_var = 1.0 / weights
+        counts = np.maximum(total.row_counts(), 1.0)
+        nominal_var = total.square / counts
         lower, upper = reg.bounds()
         theta, lam = self._fit(weights, scales, lower, upper, blocks, score)
         after = self._residual_var(total, theta)
         # Second pass: weight each joint by what the fitted model leaves unexplained on it.
-        weights = 1.0 / np.maximum(after, 1e-4 * nominal_var + 1e-12)
+        ratio = (self._reversal_ratio(blocks, weights, scales, lam)
+                 if self.grouped and total.square.shape[0] > self.n else None)
+        weights = self._row_weights(np.maximum(after, 1e-4 * nominal_var + 1e-12), ratio=ratio)
         theta, lam = self._fit(weights, scales, lower, upper, blocks, score)
         theta, refused, min_eig = self._check(theta, weights, scales, lower, upper, lam, blocks)
         self.report = self._report(total, theta, weights, scales, lam, lower, upper, refused,
                                    min_eig)
         self.report.coulomb_velocity, self.report.stribeck_velocity = self.selected
         self.report.friction_errors = errors
+        if self.grouped and total.square.shape[0] > self.n:
+            self.report.reversal_weight = (np.zeros(self.n) if not REVERSAL_WEIGHTING
+                                           else np.ones(self.n) if ratio is None else ratio)
         return None if refused else theta
 
-    def _residual_var(self, total: _Block, theta: np.ndarray) -> np.ndarray:
-        """Per-joint mean square of r - Y theta over the samples, from the normal equations."""
+    def _residual_square(self, total: _Block, theta: np.ndarray) -> np.ndarray:
+        """Per-row sum of (r - Y theta)^2, from the normal equations."""
         value = (total.square - 2.0 * total.rhs @ theta
                  + np.einsum('p,ipq,q->i', theta, total.normal, theta))
-        return np.maximum(value, 0.0) / max(total.count, 1)
+        return np.maximum(value, 0.0)
+
+    def _residual_var(self, total: _Block, theta: np.ndarray) -> np.ndarray:
+        """Per-row mean square of r - Y theta over that row's samples."""
+        return self._residual_square(total, theta) / np.maximum(total.row_counts(), 1.0)
 
     def _scaled(self, block: _Block, weights: np.ndarray, scales: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray, float]:
@@ -753,8 +872,10 @@ class CalibrationFit:
             bound[finite] |= np.abs(theta[finite] - limit[finite]) <= 1e-9 * np.maximum(
                 np.abs(limit[finite]), 1.0)
         return FitReport(
-            names=names, theta=theta.copy(), rms_before=np.sqrt(total.square / total.count),
-            rms_after=np.sqrt(self._residual_var(total, theta)),
+            names=names, theta=theta.copy(),
+            rms_before=np.sqrt(self._fold(total.square) / max(total.count, 1)),
+            rms_after=np.sqrt(self._fold(self._residual_square(total, theta))
+                              / max(total.count, 1)),
             excited=resolution > EXCITED, resolution=resolution, prior_weight=lam,
             condition=condition, effective_parameters=float(resolution.sum()),
             at_bound=[names[i] for i in np.flatnonzero(bound)], samples=total.count,

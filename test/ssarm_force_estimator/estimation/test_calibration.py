@@ -230,7 +230,13 @@ def test_the_fit_chooses_the_friction_shape_the_data_has(nominal, synth):
     assert np.allclose(reg.select(ext, reg.friction_pairs.index(fit.selected)), reg(q, qd))
 
 
-def test_a_chosen_friction_shape_keeps_update_equal_to_update_batch(nominal, synth):
+@pytest.mark.parametrize('sliding', [0.0, 0.9])
+def test_a_chosen_friction_shape_keeps_update_equal_to_update_batch(nominal, synth, sliding,
+                                                                    monkeypatch):
+    # With the reversal test (SLIDING) too: its rows and their sample counts span the calls.
+    from ssarm_force_estimator.estimation import calibration
+
+    monkeypatch.setattr(calibration, 'SLIDING', sliding)
     true = synth.perturbed(nominal, 1.1, com_shift=0.01)
     free, _ = _free_and_loaded(synth, nominal, true, duration=3.0)
     config = EstimatorConfig(calibration='startup', calibration_duration=1.5)
@@ -250,13 +256,26 @@ def test_friction_near_a_velocity_reversal_does_not_bias_the_stribeck_term(nomin
                                                                            monkeypatch):
     # Near a reversal the friction is not the static curve: a joint in pre-sliding or held by
     # stiction still carries the friction of its previous direction (LuGre's bristles). Those
-    # samples (|qd| < 0.003 rad/s here, each shorter than calibration.REVERSAL) are left out of
-    # the fit (calibration.SLIDING), so the Stribeck term is the sliding data's; fitted on them
-    # it is not.
+    # samples (|qd| < 0.003 rad/s here, each shorter than calibration.REVERSAL) are kept out of
+    # the sliding fit (calibration.SLIDING), so the Stribeck term is the sliding data's; fitted
+    # on them it is not.
+    # Off by default (calibration.SLIDING = 0: every sample fitted); 0.9 leaves reversals out
+    # of the first pass and weights them by how well its fit predicts them (here: hardly).
+    fit, theta, where = _reversal_fit(nominal, monkeypatch, 0.9 if sliding else 0.0, lag=True)
+    close = (np.allclose(theta[where['coulomb']], 0.5, atol=0.03)
+             and np.allclose(theta[where['stribeck']], 0.4, atol=0.05))
+    assert close == sliding, (fit.selected, theta[where['coulomb']], theta[where['stribeck']])
+    if sliding:
+        assert np.all(fit.report.reversal_weight < 0.05), fit.report.reversal_weight
+    else:
+        assert fit.report.reversal_weight is None
+
+
+def _reversal_fit(nominal, monkeypatch, sliding, lag, samples=5000):
+    """Fit friction data whose slowest samples are held (lag) or on the static curve."""
     from ssarm_force_estimator.estimation import calibration
 
-    # Off by default (calibration.SLIDING = 0: every sample fitted); 0.9 leaves reversals out.
-    monkeypatch.setattr(calibration, 'SLIDING', 0.9 if sliding else 0.0)
+    monkeypatch.setattr(calibration, 'SLIDING', sliding)
     reg = Regressor(nominal, ('offset', 'viscous', 'coulomb', 'stribeck'), 0.01, 0.05,
                     friction_velocities=(0.0025, 0.005, 0.01, 0.02, 0.05))
     rng = np.random.default_rng(4)
@@ -264,18 +283,36 @@ def test_friction_near_a_velocity_reversal_does_not_bias_the_stribeck_term(nomin
                          rng.uniform(-0.003, 0.003, (1000, 4))])
     q = np.zeros_like(qd)
     order = rng.permutation(len(qd))       # the held samples spread between sliding ones
-    qd = qd[order]
+    qd = qd[order][:samples]
+    q = q[:samples]
     held = np.abs(qd) < 0.003
-    sign = np.sign(qd)
+    sign = np.tanh(qd / 0.0025)   # a smooth sign of a candidate's shape: the curve is a model's
     friction = 0.5 * sign + 0.4 * sign * np.exp(-(qd / 0.02) ** 2)
-    friction[held] = -0.9 * sign[held]     # the previous direction's friction, still held
+    if lag:
+        friction[held] = -0.9 * sign[held]     # the previous direction's friction, still held
     residual = 0.3 * qd + friction + 0.05 + rng.normal(0.0, 0.02, qd.shape)
     fit = CalibrationFit(reg, 4, 1e-8)
     # Equations per sample (dt given, window of one sample): the reversal test needs the steps.
     monkeypatch.setattr(calibration, 'FIT_WINDOW', 1e-3)
     fit.add(reg(q, qd), residual, reg.shapes(qd), np.full(len(qd), 1e-3))
-    theta = fit.solve()
-    where = reg.slices()
-    close = (np.allclose(theta[where['coulomb']], 0.5, atol=0.03)
-             and np.allclose(theta[where['stribeck']], 0.4, atol=0.05))
-    assert close == sliding, (fit.selected, theta[where['coulomb']], theta[where['stribeck']])
+    return fit, fit.solve(), reg.slices()
+
+
+def test_reversals_on_the_static_curve_keep_their_weight(nominal, monkeypatch):
+    # Friction that IS the static curve near reversals (an arm without pre-sliding): the
+    # sliding equations' fit predicts the near-reversal ones, so they count (nearly) fully and
+    # the fit is the one with every equation.
+    fit, theta, where = _reversal_fit(nominal, monkeypatch, 0.9, lag=False)
+    assert np.all(fit.report.reversal_weight > 0.5), fit.report.reversal_weight
+    _, every, _ = _reversal_fit(nominal, monkeypatch, 0.0, lag=False)
+    for term in ('viscous', 'coulomb', 'stribeck', 'offset'):
+        assert np.allclose(theta[where[term]], every[where[term]], atol=0.03), term
+
+
+def test_a_short_window_does_not_down_weight_reversals(nominal, monkeypatch):
+    # 1 s (4 blocks) is too little to judge the near-reversal equations: they count fully.
+    from ssarm_force_estimator.estimation import calibration
+
+    fit, _, _ = _reversal_fit(nominal, monkeypatch, 0.9, lag=True, samples=1000)
+    assert len(fit.blocks) < calibration.REVERSAL_BLOCKS
+    assert np.all(fit.report.reversal_weight == 1.0)

@@ -18,7 +18,8 @@ ssarm_impedance:
     desired_force: 2.0           # N, F_d normal to the table (the paper's 2 N)
     desired_force_rate: 20.0     # N/s, ramp of the force reference (bumpless F_d changes)
     contact_threshold: 0.8       # N, contact is declared above this while approaching
-    contact_debounce: 3          # samples above the threshold in a row
+    contact_debounce: 3          # samples above the threshold in a row (a time: this many
+    #                              control periods of the force stamps, >= 3 samples)
     estimated_contact_debounce: 10  # the same with feedback estimated (0: contact_debounce):
     #                                 the estimate's noise crosses 0.8 N for a few samples in
     #                                 free space under joint disturbances (docs/impedance.md)
@@ -37,7 +38,10 @@ ssarm_impedance:
       height: 0.005            # m above table.height where the approach pauses (0: no pause)
       settle_time: 0.0         # s still at the pause before the re-zeroing is requested
       duration: 0.2            # s of pause after the request (the estimator tares over its
-      #                          tare_duration); the pause height is for the tool by the encoders
+      #                          tare_request_duration); the pause height is for the tool by the encoders
+      estimated_duration: 2.0  # s of the still pause with feedback estimated (0: duration): at
+      #                          least twice the estimator's tare_request_duration (1 s), so a
+      #                          request up to that late still tares on the pause
       moving: false            # true: tare while descending at approach.search_speed (no stop;
       #                          joints with friction, docs/impedance.md); no contact is taken
       #                          for tare.duration after the request
@@ -53,6 +57,10 @@ ssarm_impedance:
       search_speed: 0.01  # m/s descent after the tare pause, until contact
       max_depth: 0.02     # m below table.height: give up (error) without contact
       contact_margin: 0.01  # m above table.height: a force higher up is not a contact
+      max_lead: 0.06      # s: the descent's command stays at most this many seconds of its
+      #                     speed below the tool (encoders, less the offset at the start): a
+      #                     starved or late controller slows the search instead of pressing on
+      #                     (above the servo's ramp lag, 2 zeta / w_n = 31 ms here; 0: no limit)
       contact_after_tare: true  # feedback estimated: no contact before the tare is over (a
       #                           table above the tare height then trips max_force instead)
     wipe:

@@ -58,8 +58,9 @@ PARAMS: dict[str, Param] = {
     'estimated_contact_debounce': Param(10, 'contact_debounce with feedback estimated (a '
                                         'force estimate is noisier than a sensor; 0: '
                                         'contact_debounce)', bounds=(0, 1000)),
-    'contact_debounce': Param(3, 'consecutive samples above the threshold to declare contact',
-                              bounds=(1, 1000)),
+    'contact_debounce': Param(3, 'consecutive samples above the threshold to declare contact '
+                              '(as a time: this many control periods of the force stamps, and '
+                              'at least 3 samples if fewer arrive)', bounds=(1, 1000)),
     'max_force': Param(15.0, 'normal force beyond which the arm retracts and stops [N]',
                        bounds=(0.01, 1000.0)),
     'watchdog_timeout': Param(0.02, 'largest age of the wrench (sim time) before holding [s]',
@@ -105,6 +106,11 @@ PARAMS: dict[str, Param] = {
                                 '[m]'),
     'approach.contact_margin': Param(0.01, 'height above table.height above which a force is '
                                      'not taken for contact (max_force still applies) [m]'),
+    'approach.max_lead': Param(0.06, 'the descent\'s command leads the tool (encoders, less '
+                               'its offset at the start of the approach) by at most this many '
+                               'seconds of the descent speed: a starved or late controller, or a '
+                               'slow servo, slows the search instead of pressing on (0: no '
+                               'limit) [s]', bounds=(0.0, 10.0)),
     'approach.contact_after_tare': Param(True, 'with feedback estimated, take no force for '
                                          'contact before the tare (the estimate is re-zeroed '
                                          'near the surface first; a table higher than '
@@ -115,6 +121,10 @@ PARAMS: dict[str, Param] = {
     'tare.settle_time': Param(0.0, 'time still at the pause before the re-zeroing is '
                               'requested (the arm settles) [s]'),
     'tare.duration': Param(0.2, 'length of the pause after the request [s]'),
+    'tare.estimated_duration': Param(2.0, 'length of the still pause after the request with '
+                                     'feedback estimated (0: tare.duration): at least twice '
+                                     'the estimator\'s tare_request_duration, so a late '
+                                     'request still tares on the pause [s]'),
     'tare.moving': Param(False, 'take the tare while descending at approach.search_speed '
                          'instead of in a still pause (joints with friction: a stopped joint '
                          'holds any friction torque, which a tare would keep as an offset once '
@@ -259,10 +269,12 @@ class ImpedanceConfig:
     approach_search_speed: float = PARAMS['approach.search_speed'].default
     approach_max_depth: float = PARAMS['approach.max_depth'].default
     approach_contact_margin: float = PARAMS['approach.contact_margin'].default
+    approach_max_lead: float = PARAMS['approach.max_lead'].default
     approach_contact_after_tare: bool = PARAMS['approach.contact_after_tare'].default
     tare_height: float = PARAMS['tare.height'].default
     tare_settle_time: float = PARAMS['tare.settle_time'].default
     tare_duration: float = PARAMS['tare.duration'].default
+    tare_estimated_duration: float = PARAMS['tare.estimated_duration'].default
     tare_moving: bool = PARAMS['tare.moving'].default
     tare_sticking_ratio: float = PARAMS['tare.sticking_ratio'].default
     tare_service: str = PARAMS['tare.service'].default
@@ -367,6 +379,13 @@ class ImpedanceConfig:
         if self.feedback == 'estimated':
             return self.admittance_estimated_rate_gain
         return self.admittance_rate_gain
+
+    @property
+    def pause_duration(self) -> float:
+        """The still tare pause after the request for this feedback source [s]."""
+        if self.feedback == 'estimated' and self.tare_estimated_duration > 0.0:
+            return self.tare_estimated_duration
+        return self.tare_duration
 
     @property
     def debounce(self) -> int:
@@ -481,9 +500,9 @@ def validate(config: ImpedanceConfig, n_joints: int | None = None,
     for key in positive:
         if getattr(c, key) <= 0.0:
             reasons.append(f'{_param(key)} must be > 0, got {getattr(c, key)}')
-    for key in ('wipe_settle_time', 'tare_height', 'tare_duration', 'tare_settle_time',
-                'admittance_rate_gain', 'admittance_estimated_rate_gain',
-                'admittance_rate_time_constant'):
+    for key in ('wipe_settle_time', 'tare_height', 'tare_duration', 'tare_estimated_duration',
+                'tare_settle_time', 'admittance_rate_gain', 'admittance_estimated_rate_gain',
+                'admittance_rate_time_constant', 'approach_max_lead'):
         if getattr(c, key) < 0.0:
             reasons.append(f'{_param(key)} must be >= 0, got {getattr(c, key)}')
     if c.tare_height >= c.approach_height:

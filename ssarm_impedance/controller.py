@@ -159,6 +159,11 @@ class ImpedanceController:
         self._sag = 0.0   # tool below its command at the start of the approach [m]
         self._descent_start = 0.0  # task clock at the start of the approach (moving tare)
         self._debounce = 0
+        self._above_since = 0.0   # force stamp of the first sample of the debounce [s]
+        self._force_time: float | None = None   # stamp of this step's force [s]
+        self._search_held = 0.0   # time the descent waited for the tool (approach.max_lead) [s]
+        self._search_share = 1.0  # share of the last step's dt the descent advanced by
+        self._follow_offset = 0.0  # tool minus command height at the start of the descent [m]
         self._tared = False
         self._tare_moving = config.tare_moving   # this approach's choice (tare.sticking_ratio)
         self._moving_std = math.inf   # lowest force std during the move to the start [N]
@@ -385,6 +390,7 @@ class ImpedanceController:
         """
         self._events = []
         self._force_std = force_std
+        self._force_time = force_time
         c = self.config
         q_measured = np.asarray(q_measured, dtype=float)
         dt = 0.0 if self._last_t is None else t - self._last_t
@@ -453,6 +459,7 @@ class ImpedanceController:
                 self._debounce = 0
                 self._tared = False
                 self._descent_start = self._clock
+                self._start_following()
                 self._tare_moving = self._choose_moving_tare(force_std if fresh else None)
                 self._descent_std = math.inf
                 self._set_phase(Phase.APPROACH)
@@ -475,8 +482,9 @@ class ImpedanceController:
                 # the estimate is re-zeroed.
                 self._tare_pending = False
                 self._tare_request = True
-            elif not self._tare_pending and elapsed >= c.tare_settle_time + c.tare_duration:
+            elif not self._tare_pending and elapsed >= c.tare_settle_time + c.pause_duration:
                 self._approach_from = self.p_cmd - self._scrub
+                self._start_following()   # the search's time restarts with the phase
                 self.contact_model.clear()
                 self._set_phase(Phase.APPROACH, 'force estimate re-zeroed')
         elif self.phase == Phase.CONTACT:
@@ -534,7 +542,9 @@ class ImpedanceController:
         tare.height above the nominal surface; False if the search went too deep.
         """
         c = self.config
-        z = self._approach_from[2] - self._descent_depth(self._clock - self._descent_start)
+        self._follow(c.approach_search_speed)
+        z = self._approach_from[2] - self._descent_depth(self._clock - self._descent_start
+                                                         - self._search_held)
         if z < c.table_height - c.approach_max_depth:
             self._fail(f'no contact found down to {z:.3f} m')
             return False
@@ -577,14 +587,19 @@ class ImpedanceController:
         c = self.config
         if self._tare_moving and c.tare_height > 0.0 and self.uses_force:
             if self.uses_force and self._contact_detected(force):
-                self._enter_contact(force, min(c.approach_search_speed, c.wipe_acceleration
-                                               * (self._clock - self._descent_start)))
+                self._enter_contact(force, self._search_share * min(
+                    c.approach_search_speed,
+                    c.wipe_acceleration * (self._clock - self._descent_start - self._search_held)))
             elif self.phase == Phase.APPROACH:
                 self._descend()
             return
         if self.uses_force and self._contact_detected(force):
-            self._enter_contact(force, self._approach_speed(elapsed))
+            self._enter_contact(force, self._search_share
+                                * self._approach_speed(elapsed - self._search_held))
             return
+        if self.uses_force:   # the descent's time: what the tool has followed of it
+            self._follow(c.approach_search_speed if self._tared else c.approach_speed)
+            elapsed -= self._search_held
         if c.tare_height > 0.0 and not self._tared:
             # Stop smoothly a few millimetres above the nominal surface to re-zero the estimate.
             line = self._tare_line()
@@ -618,6 +633,42 @@ class ImpedanceController:
             self._fail(f'no contact found down to {z:.3f} m')
             return
         self._command_position(np.array([*self._approach_from[:2], z]))
+
+    def _start_following(self) -> None:
+        """A descent starts from rest here: its time from zero, the tool's offset from now."""
+        self._search_held, self._search_share = 0.0, 1.0
+        self._follow_offset = 0.0
+        if self._q_measured is not None:
+            self._follow_offset = float(NORMAL @ (self._tool_position(self._q_measured)
+                                                  - self.p_cmd))
+
+    def _follow(self, speed: float) -> None:
+        """Hold the descent's time back while its command leads the tool (approach.max_lead).
+
+        The lead is how far the last command is below the tool by the encoders, less their
+        offset at the start of the descent (a sagging arm). A servo following a ramp lags by
+        about speed x 2 zeta / w_n; more means the arm has not followed the commands yet: a
+        controller starved or behind the simulator (real time: its commands arrive late, the
+        arm meanwhile holds the last one), or a slow servo. Of this step's dt the descent then
+        advances only by what keeps the lead within speed x max_lead, so the command never runs
+        ahead of the tool, and of what the force measured, by more than that. While the force is
+        above the contact threshold, not yet debounced, it advances by at most one control
+        period per sample, as at the nominal rate (a starved controller's 3 samples can be
+        0.1 s apart: 1 mm of search).
+        """
+        c = self.config
+        dt = self._dt
+        self._search_share = 1.0
+        if c.approach_max_lead <= 0.0 or dt <= 0.0 or self._q_measured is None:
+            return
+        lead = float(NORMAL @ (self._tool_position(self._q_measured) - self.p_cmd)) \
+            - self._follow_offset
+        room = c.approach_max_lead - lead / speed   # [s] of descent still allowed
+        if self._debounce > 0:
+            room = min(room, c.control_period)
+        advance = min(max(room, 0.0), dt)
+        self._search_held += dt - advance
+        self._search_share = advance / dt
 
     def _measured_sag(self) -> float:
         """How far the tool (by the encoders) is below its command along the normal [m].
@@ -684,9 +735,19 @@ class ImpedanceController:
                 self._debounce = 0
                 return False
             self._debounce += 1
+            if self._debounce == 1:
+                self._above_since = self._force_time
         else:
             self._debounce = 0
-        return self._debounce >= c.debounce
+            return False
+        # The debounce is a time, debounce control periods of the force's stamps (the samples
+        # in a row at the nominal rate), and at least 3 samples if fewer come: a controller
+        # that sees every 7th sample (real time, starved) would take 7 times as long to count
+        # them while the search goes on (docs/impedance.md, "First contact under starvation").
+        span = self._force_time - self._above_since
+        need = c.debounce
+        return self._debounce >= min(need, 3) and \
+            span >= (need - 1) * c.control_period * (1.0 - 1e-6)
 
     @property
     def _sticking_ratio(self) -> float:

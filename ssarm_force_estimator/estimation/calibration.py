@@ -80,15 +80,26 @@ FRICTION_VELOCITIES = (0.0025, 0.005, 0.01, 0.02, 0.05)
 # joint at rest for longer (one that hardly moves) keeps its equations as sliding ones: they
 # carry the gravity and offsets; dropped, a nearly still wrist joint cost the xArm6 2.0 ->
 # 7.1 %. REVERSAL_WEIGHTING False drops them (weight 0).
-# OFF (0.0) by default: with 0.9 cases B / D get the simulator's stiction band and Stribeck
-# velocity (contact B 40/40 within 20 ms), but Table 2's B / D lose (5.00 / 5.47 -> 5.34 /
-# 6.16 %): the estimator compensates friction with the static curve, and near reversals the
-# curve fitted on every equation predicts LuGre's torque better (docs/calibration.md,
-# "Friction near velocity reversals").
-SLIDING = 0.0
+# ON (0.9) since 2026-12-15 13:10 with SPLIT_BAND: cases B / D get the simulator's stiction
+# band (contact B 40/40 within 20 ms), while theta stays the every-equation fit (Table 2 B / D
+# 5.00 / 5.47 -> 5.18 / 5.78 %; with theta the sliding fit's 5.34 / 6.16: the estimator
+# compensates friction with the static curve, and near reversals the curve fitted on every
+# equation predicts LuGre's torque better; docs/calibration.md, "Friction near velocity
+# reversals"). 0.0: no reversal test, one fit.
+SLIDING = 0.9
 REVERSAL = 0.5
 REVERSAL_WEIGHTING = True
 REVERSAL_BLOCKS = 6
+# With the reversal test (SLIDING > 0) the fit is two: the sliding one above gives the stiction
+# band (its Coulomb + Stribeck per joint, `FitReport.stiction_band`: what a stuck joint's
+# friction may be, which the kalman and the contact detector take), and theta, the
+# compensation, is fitted once more on every equation at full weight (near reversals the
+# static curve fitted there predicts LuGre's lagging torque better: Table 2's B / D).
+# SPLIT_BAND False: theta is the sliding fit's (the band then is its Coulomb + Stribeck too).
+# A window of fewer than REVERSAL_BLOCKS blocks, too short to judge the reversals, is fitted
+# once on every equation and keeps theta's band (a 1 s start-up fit: xArm6 5.0 -> 9.2 % with
+# the sliding fit's band).
+SPLIT_BAND = True
 
 
 class Regressor:
@@ -373,6 +384,9 @@ class FitReport:
     # (n,) what a joint's near-reversal equation counted against a sliding one (1: as much;
     # SLIDING, `CalibrationFit._reversal_ratio`); None: no reversal test.
     reversal_weight: np.ndarray | None = None
+    # (n,) N m: the stiction band of the sliding fit (SLIDING with SPLIT_BAND: its Coulomb +
+    # Stribeck, theta's being the every-equation compensation's); None: theta's own.
+    stiction_band: np.ndarray | None = None
 
 
 class CalibrationFit:
@@ -705,8 +719,47 @@ class CalibrationFit:
         """Return theta, or None if the fit is refused (`report.refused` says why).
 
         With candidate friction shapes the pair is chosen first (`_select_friction`) and the
-        regressor switched to it (`Regressor.set_friction_velocities`).
+        regressor switched to it (`Regressor.set_friction_velocities`). With the reversal test
+        and SPLIT_BAND the sliding fit gives `report.stiction_band` (and `reversal_weight`),
+        and theta is the fit on every equation at full weight (a window too short to judge
+        the reversals: that fit alone, no band).
         """
+        if not (self.grouped and SPLIT_BAND):
+            return self._solve()
+        self._flush()
+        band = weight = None
+        if len(self.blocks) >= REVERSAL_BLOCKS:
+            sliding = self._solve()
+            report = self.report
+            if report is not None:
+                weight = report.reversal_weight
+                if sliding is not None:
+                    terms = self.regressor.correction_terms(sliding)
+                    band = np.abs(terms[5]) + np.abs(terms[6])
+        else:   # too short to judge the reversals (`_reversal_ratio`): one fit, theta's band
+            weight = np.ones(self.n)
+        # The compensation: every equation, each joint's rows summed (the fit without the test).
+        kept = self.blocks, self.score_blocks
+        self.blocks = [self._fold_block(b) for b in kept[0]]
+        self.score_blocks = None if kept[1] is None else [self._fold_block(b) for b in kept[1]]
+        self.grouped = False
+        try:
+            theta = self._solve()
+        finally:
+            self.blocks, self.score_blocks = kept
+            self.grouped = True
+        if self.report is not None:
+            self.report.stiction_band = band
+            self.report.reversal_weight = weight
+        return theta
+
+    def _fold_block(self, block: _Block) -> _Block:
+        """The block with each joint's rows (sliding, near-reversal) summed into one."""
+        return _Block(self._fold(block.normal), self._fold(block.rhs), self._fold(block.square),
+                      block.count, None if block.samples is None else self._fold(block.samples))
+
+    def _solve(self) -> np.ndarray | None:
+        """One fit (`solve`): the friction shape, two weighted passes, the check, the report."""
         reg = self.regressor
         self.selected = ((reg.coulomb_velocity, reg.stribeck_velocity) if reg is not None
                          else None)

@@ -5,7 +5,9 @@ A calibration file is an ordinary params file of the estimator node
 `ssarm_evaluate --params-file FILE` or the node's `calibration_file` parameter. It holds
 - the fitted parameters: `calibration_theta` (of `calibration_terms`, with the
   `coulomb_velocity` / `stribeck_velocity` they were fitted with), the tare `calibration_tare`,
-  and the learned noise levels (`velocity_variance`, `disturbance_variance`);
+  the learned noise levels (`velocity_variance`, `disturbance_variance`), and the
+  calibration's stiction band as `stiction_torque` where it fitted one apart from theta
+  (SLIDING in calibration.py; a band set by the user is kept as it is);
 - the settings the fit depends on (compensation, cutoff, filter_order);
 - its identity: `calibration_joints` (the chain's joint names) and `calibration_model`, a
   fingerprint of the nominal chain (kinematics and inertials of the URDF between base and tip),
@@ -32,6 +34,7 @@ FIT_KEYS = ('calibration_theta', 'calibration_tare', 'calibration_joints', 'cali
             'calibration_terms', 'coulomb_velocity', 'stribeck_velocity', 'compensation',
             'cutoff', 'filter_order', 'base_link', 'tip_link')
 NOISE_KEYS = ('velocity_variance', 'disturbance_variance')
+BAND_KEYS = ('stiction_torque',)   # the fitted stiction band (kalman.py `fitted_stiction`)
 
 
 class CalibrationFileError(ValueError):
@@ -63,6 +66,9 @@ def calibration_parameters(estimator: Any) -> dict[str, Any]:
         value = getattr(estimator, attribute, None)
         if value is not None:
             out[key] = [float(v) for v in np.atleast_1d(value)]
+    band = getattr(estimator, 'fitted_stiction', None)
+    if band is not None and not config.stiction_torque:   # the kalman takes it (as fitted)
+        out['stiction_torque'] = [float(v) for v in band]
     return out
 
 
@@ -114,7 +120,7 @@ def apply_calibration_file(path: str | Path, config: EstimatorConfig, model: Rob
     params = read_calibration_file(path)
     try:
         calibrated = config.replace(**{k: v for k, v in params.items()
-                                       if k in FIT_KEYS or k in NOISE_KEYS})
+                                       if k in FIT_KEYS or k in NOISE_KEYS or k in BAND_KEYS})
         if (calibrated.base_link, calibrated.tip_link) != (model.base_link, model.tip_link):
             raise ValueError(f'the calibration is for the chain {calibrated.base_link} -> '
                              f'{calibrated.tip_link}, not {model.base_link} -> '

@@ -85,6 +85,9 @@ class KalmanEstimator(Estimator):
 
     def __init__(self, model: RobotModel, config: EstimatorConfig) -> None:
         self.noise = NoiseStatistics(model.n)
+        # (n,) N m: the calibration's stiction band (its sliding fit, `FitReport.
+        # stiction_band`); None: theta's Coulomb + Stribeck. Saved as `stiction_torque`.
+        self.fitted_stiction: np.ndarray | None = None
         super().__init__(model, config)
         self.pipeline.keep_mass = True
         self.disturbance_variance = joint_vector(config.disturbance_variance, self.n,
@@ -138,6 +141,9 @@ class KalmanEstimator(Estimator):
                 self.torque_variance = learned + self.r_v
         super()._finish(fit)
         if fit:
+            report = self.fit.report
+            if report is not None and not report.refused:   # a refused fit keeps the last
+                self.fitted_stiction = report.stiction_band
             self.stiction_variance = self._stiction(self.theta)
 
     def stick_velocity(self) -> float:
@@ -153,14 +159,17 @@ class KalmanEstimator(Estimator):
     def _stiction(self, theta: np.ndarray | None) -> np.ndarray:
         """Variance of a stuck joint's friction torque (n,): uniform within +- its band.
 
-        The band is `stiction_torque` if given, else the calibrated Coulomb + Stribeck
-        coefficients (zero before a calibration, or without those terms).
+        The band is `stiction_torque` if given, else the calibration's band (`fitted_stiction`:
+        its sliding fit's, SLIDING), else the calibrated Coulomb + Stribeck coefficients (zero
+        before a calibration, or without those terms).
         """
         config = self.config
         if not config.stiction_uncertainty:
             return np.zeros(self.n)
         if config.stiction_torque:
             band = joint_vector(config.stiction_torque, self.n, 'stiction_torque')
+        elif self.fitted_stiction is not None:
+            band = np.asarray(self.fitted_stiction, dtype=float)
         elif theta is None or self.regressor is None:
             return np.zeros(self.n)
         else:

@@ -261,6 +261,10 @@ def test_friction_near_a_velocity_reversal_does_not_bias_the_stribeck_term(nomin
     # on them it is not.
     # Off by default (calibration.SLIDING = 0: every sample fitted); 0.9 leaves reversals out
     # of the first pass and weights them by how well its fit predicts them (here: hardly).
+    # calibration.SPLIT_BAND False: theta is that sliding fit (the default: see below).
+    from ssarm_force_estimator.estimation import calibration
+
+    monkeypatch.setattr(calibration, 'SPLIT_BAND', False)
     fit, theta, where = _reversal_fit(nominal, monkeypatch, 0.9 if sliding else 0.0, lag=True)
     close = (np.allclose(theta[where['coulomb']], 0.5, atol=0.03)
              and np.allclose(theta[where['stribeck']], 0.4, atol=0.05))
@@ -269,6 +273,23 @@ def test_friction_near_a_velocity_reversal_does_not_bias_the_stribeck_term(nomin
         assert np.all(fit.report.reversal_weight < 0.05), fit.report.reversal_weight
     else:
         assert fit.report.reversal_weight is None
+    assert fit.report.stiction_band is None
+
+
+def test_the_stiction_band_is_the_sliding_fits_and_theta_every_equations(nominal, monkeypatch):
+    # SPLIT_BAND (default): the sliding fit's Coulomb + Stribeck is the stiction band (the
+    # true 0.5 + 0.4 despite the held samples), and theta, the compensation, is fitted on every
+    # equation at full weight: the same curve as without the reversal test.
+    fit, theta, where = _reversal_fit(nominal, monkeypatch, 0.9, lag=True)
+    assert np.allclose(fit.report.stiction_band, 0.9, atol=0.06), fit.report.stiction_band
+    assert np.all(fit.report.reversal_weight < 0.05), fit.report.reversal_weight
+    off, every, _ = _reversal_fit(nominal, monkeypatch, 0.0, lag=True)
+    assert off.report.stiction_band is None
+    band = np.abs(theta[where['coulomb']]) + np.abs(theta[where['stribeck']])
+    band_every = np.abs(every[where['coulomb']]) + np.abs(every[where['stribeck']])
+    assert not np.allclose(band, 0.9, atol=0.06), band
+    assert np.allclose(band, band_every, atol=0.05), (band, band_every)
+    assert np.allclose(theta[where['offset']], every[where['offset']], atol=0.02)
 
 
 def _reversal_fit(nominal, monkeypatch, sliding, lag, samples=5000):
@@ -316,3 +337,4 @@ def test_a_short_window_does_not_down_weight_reversals(nominal, monkeypatch):
     fit, _, _ = _reversal_fit(nominal, monkeypatch, 0.9, lag=True, samples=1000)
     assert len(fit.blocks) < calibration.REVERSAL_BLOCKS
     assert np.all(fit.report.reversal_weight == 1.0)
+    assert fit.report.stiction_band is None   # one fit on every equation: theta's band

@@ -164,3 +164,49 @@ def test_components_option():
             EstimatorConfig.from_dict({'components': bad})
     with pytest.raises(ValueError, match='stiction_torque'):
         EstimatorConfig.from_dict({'stiction_torque': [-1.0]})
+
+
+@pytest.mark.parametrize('sliding', [0.0, 0.9])
+def test_the_calibrations_stiction_band_sizes_the_band_and_is_saved(nominal, synth, sliding,
+                                                                    monkeypatch, tmp_path):
+    # With the reversal test (calibration.SLIDING) the calibration fits the stiction band apart
+    # from theta (FitReport.stiction_band): the kalman (and so the contact detector) take it,
+    # and the calibration file carries it as stiction_torque, so a loaded file gives the same
+    # band. Without it the band is theta's Coulomb + Stribeck and nothing extra is saved.
+    from ssarm_force_estimator.estimation import calibration
+    from ssarm_force_estimator.estimation.calibration_file import (
+        apply_calibration_file,
+        calibration_parameters,
+        write_calibration_file,
+    )
+    from ssarm_force_estimator.estimation.contact import stiction_band
+
+    monkeypatch.setattr(calibration, 'SLIDING', sliding)
+    t, q, qd, qdd = synth.sines(nominal.n, 4.0, center=CENTER)
+    free = synth.simulate(nominal, nominal, t, q, qd, qdd, np.zeros((len(t), 6)),
+                          jts_noise=0.01, velocity_noise=1e-3, friction=(0.4, 0.3))
+    est = make_estimator(nominal, EstimatorConfig(calibration='startup',
+                                                  calibration_duration=3.5))
+    est.update_batch(free.t, free.q, free.qd, free.effort)
+    assert est.calibrated
+    report = est.fit.report
+    params = calibration_parameters(est)
+    if sliding:
+        band = report.stiction_band
+        assert band is not None and np.all(np.isfinite(band)) and np.all(band >= 0.0)
+        assert np.allclose(est.fitted_stiction, band)
+        assert np.allclose(est.stiction_variance, band ** 2 / 3.0)
+        assert np.allclose(stiction_band(est), band)
+        assert np.allclose(params['stiction_torque'], band)
+        path = write_calibration_file(tmp_path / 'cal.yaml', params)
+        loaded = make_estimator(nominal, apply_calibration_file(path, EstimatorConfig(),
+                                                                nominal))
+        assert np.allclose(loaded.stiction_variance, est.stiction_variance)
+        # A band the user set is theirs: kept, not replaced by the fit's.
+        own = make_estimator(nominal, est.config.replace(stiction_torque=(1.0,) * nominal.n))
+        own.fitted_stiction = band
+        assert np.allclose(own._stiction(est.theta), 1.0 / 3.0)
+    else:
+        assert report.stiction_band is None and est.fitted_stiction is None
+        assert 'stiction_torque' not in params
+        assert np.allclose(est.stiction_variance, est._stiction(est.theta))

@@ -72,7 +72,10 @@ ssarm_estimator:
     filter_order: 2              # 2 sections: 8.0 ms delay at 40 Hz
 
     # --- drift control ----------------------------------------------------------------------
-    tare_duration: 0.1           # s averaged by the start-up tare and by ~/tare
+    tare_duration: 0.1           # s averaged by the start-up tare
+    tare_request_duration: 1.0   # s averaged by a requested tare (~/tare, ~/tare_from; 0:
+    #                              tare_duration): a still arm's estimate has 0.12 N of noise
+    #                              in a 0.1 s mean, 0.04 N in 1 s (docs/impedance.md, the tare)
     calibration: manual          # off | startup | manual (learn while `calibrating` is true)
     #                              | online (refine in use: docs/calibration.md)
     calibration_duration: 0.0    # s of start-up free motion fitted when calibration: startup

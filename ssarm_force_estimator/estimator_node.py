@@ -89,7 +89,9 @@ DESCRIPTIONS = {
                              'links (a backlash impact), as a fraction of it (0: off; kalman)',
     'transient_time': 'time constant of the decaying hold of that transient, s',
     'singular_threshold': 'smallest singular value of J^T below which the solution is damped, m',
-    'tare_duration': 'seconds averaged by the start-up tare and by ~/tare (0 = one sample)',
+    'tare_duration': 'seconds averaged by the start-up tare (0 = one sample)',
+    'tare_request_duration': 'seconds averaged by a requested tare, ~/tare and ~/tare_from '
+                             '(0 = tare_duration)',
     'calibration': 'off | startup (fit while the start-up window lasts) | manual (calibrating) '
                    '| online (refined in use, docs/calibration.md)',
     'online_calibration_window': 'calibration: online: the window of stamp time fitted, s',
@@ -137,7 +139,8 @@ DESCRIPTIONS = {
 }
 READ_ONLY = ('reliable', 'input_topic', 'output_topic', *DESCRIPTION_PARAMETERS)
 RANGES = {'cutoff': (0.01, 1000.0), 'singular_threshold': (1e-6, 10.0),
-          'tare_duration': (0.0, 60.0), 'calibration_duration': (0.0, 3600.0),
+          'tare_duration': (0.0, 60.0), 'tare_request_duration': (0.0, 60.0),
+          'calibration_duration': (0.0, 3600.0),
           'max_gap': (1e-4, 3600.0), 'jump_false_alarm': (1e-15, 0.5),
           'jump_confirm_false_alarm': (1e-15, 0.49),
           'transient_uncertainty': (0.0, 10.0)}
@@ -583,7 +586,7 @@ class EstimatorNode(Node):
             return response
         self._tare()
         response.success = True
-        duration = self.config.tare_duration
+        duration = self.estimator.tare_request_duration
         response.message = (f'tare over the next {duration} s' if duration > 0
                             else 'tared on the last sample')
         self.get_logger().info(response.message)
@@ -595,11 +598,12 @@ class EstimatorNode(Node):
         self._event('tare')
 
     def _on_tare_from(self, msg: Header) -> None:
-        """~/tare_from: tare over the tare_duration of samples from msg.stamp on.
+        """~/tare_from: tare over the tare_request_duration of samples from msg.stamp on.
 
         Not reached yet: taken from the first sample stamped msg.stamp or later. Within that
         window: from the next sample (the window as late as the request, less than one
-        tare_duration). Past it: refused, the zero kept (the samples since may be in contact).
+        tare_request_duration). Past it: refused, the zero kept (the samples since may be in
+        contact).
         """
         start = msg.stamp.sec + 1e-9 * msg.stamp.nanosec
         if self.estimator is None:
@@ -608,15 +612,15 @@ class EstimatorNode(Node):
         if last is None or last < start:
             self._tare_due = start
             self.get_logger().info(f'tare over the samples from {start:.3f} s')
-        elif last < start + self.config.tare_duration:
+        elif last < start + self.estimator.tare_request_duration:
             self._tare_due = None
             self._tare()
             self.get_logger().info(f'tare from {start:.3f} s: from the sample after '
                                    f'{last:.3f} s')
         else:
             self._warn('tare_late', f'tare from {start:.3f} s not taken: it came after the '
-                       f'sample of {last:.3f} s, past its tare_duration (the estimate keeps '
-                       f'its zero)')
+                       f'sample of {last:.3f} s, past its tare_request_duration (the '
+                       f'estimate keeps its zero)')
         return None
 
 

@@ -61,6 +61,7 @@ class EstimatorConfig:
     components: tuple[str, ...] = ('force',)
     singular_threshold: float = 0.05
     tare_duration: float = 0.1
+    tare_request_duration: float = 0.0   # a requested tare's window [s]; 0: tare_duration
     calibration: str = 'manual'
     calibration_duration: float = 0.0
     calibration_terms: tuple[str, ...] = CALIBRATION_TERMS
@@ -185,7 +186,8 @@ class EstimatorConfig:
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f'{name} must be a positive finite number of seconds, got '
                                  f'{value}')
-        for name in ('tare_duration', 'calibration_duration', 'calibration_ridge',
+        for name in ('tare_duration', 'tare_request_duration', 'calibration_duration',
+                     'calibration_ridge',
                      'online_calibration_guard', 'robot_description_timeout'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):

@@ -145,13 +145,19 @@ class Estimator:
         self._method_reset()
         self.resets = getattr(self, 'resets', -1) + 1
 
+    @property
+    def tare_request_duration(self) -> float:
+        """Seconds a requested tare averages: tare_request_duration, else tare_duration."""
+        return self.config.tare_request_duration or self.config.tare_duration
+
     def tare(self) -> None:
-        """Declare the force zero now: over the next tare_duration seconds, or at once if 0."""
-        if self.config.tare_duration <= 0.0 and self._last_raw is not None:
+        """Declare the force zero now: over the next tare_request_duration s, at once if 0."""
+        duration = self.tare_request_duration
+        if duration <= 0.0 and self._last_raw is not None:
             self.r_tare = self._last_raw.copy()
             self._method_restart()
         else:
-            self._start_window(self.config.tare_duration, fit=False)
+            self._start_window(duration, fit=False)
 
     def close(self) -> None:
         """Stop what runs beside the estimator (`calibration: online`'s worker process).

@@ -7,8 +7,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ssarm_impedance.config import ImpedanceConfig
+from ssarm_impedance.config import ImpedanceConfig, validate
 from ssarm_impedance.controller import ImpedanceController, Phase
+
+from .conftest import SpringTableArm
 
 DT = 0.001
 SHORT = ImpedanceConfig(feedback='ft_sensor', wipe_start=(0.45, -0.03), wipe_end=(0.45, 0.03),
@@ -206,6 +208,19 @@ def test_the_tare_pause_is_tare_height_above_the_table_for_the_tool_itself(model
     assert tool == pytest.approx(config.tare_height, abs=5e-4)  # ...and pauses 5 mm up
     assert force == 0.0
     assert controller.first_contact_time > t  # the tare came first, then the contact
+
+
+def test_the_still_pause_lasts_tare_estimated_duration_with_the_estimate(model) -> None:
+    pauses = {}
+    for feedback in ('ft_sensor', 'estimated'):
+        config = replace(SHORT, feedback=feedback, tare_duration=0.2,
+                         tare_estimated_duration=0.6, approach_contact_after_tare=False)
+        _, log = run(model, SpringTableArm(model), config, seconds=4.0)
+        times = [entry[0] for entry in log if entry[1] == Phase.TARE]
+        pauses[feedback] = times[-1] - times[0]
+    assert pauses['ft_sensor'] == pytest.approx(0.2, abs=0.01)
+    assert pauses['estimated'] == pytest.approx(0.6, abs=0.01)
+    assert validate(replace(SHORT, tare_estimated_duration=-1.0))
 
 
 def test_the_moving_tare_is_taken_on_the_way_down_without_a_stop(model, arm) -> None:

@@ -136,6 +136,33 @@ def test_tare_zeroes_a_constant_bias(nominal, synth):
     assert np.allclose(e.wrench, 0.0, atol=1e-3)
 
 
+def test_a_requested_tare_averages_tare_request_duration_the_start_up_tare_duration(nominal):
+    est = make_estimator(nominal, EstimatorConfig(method='momentum_observer', tare_duration=0.01,
+                                                  tare_request_duration=0.2))
+    assert est.tare_request_duration == 0.2
+    q = np.array([0.3, 0.8, -1.4, -1.2])
+    zero = np.zeros(4)
+    g = nominal.gravity_torques(q)
+    jt = nominal.jacobian(q)[:3].T
+    for k in range(20):   # the start-up tare: 10 samples
+        e = est.update(k * 1e-3, q, zero, g)
+    assert np.allclose(e.wrench, 0.0, atol=1e-9)
+    # A requested tare averages 0.2 s: half of it with one bias, half with another.
+    est.tare()
+    for k in range(20, 120):
+        est.update(k * 1e-3, q, zero, g - jt @ np.array([0.0, 0.0, 2.0]))
+    for k in range(120, 221):
+        e = est.update(k * 1e-3, q, zero, g)
+    # Zeroed on the mean of the window (1 N), not on its last samples (0 N) or its first (2 N).
+    assert e.wrench[2] == pytest.approx(-1.0, abs=0.05)
+    # 0: the start-up tare's duration.
+    other = make_estimator(nominal, EstimatorConfig(method='momentum_observer',
+                                                    tare_duration=0.05))
+    assert other.tare_request_duration == 0.05
+    with pytest.raises(ValueError, match='tare_request_duration'):
+        EstimatorConfig(tare_request_duration=-1.0)
+
+
 def test_free_motion_calibration_learns_friction_and_bias(nominal, synth):
     """Calibrate on free motion, then estimate a force under mass error, friction and bias."""
     t, q, qd, qdd = synth.sines(4, 6.0, speed=2.0, center=np.array([0.0, 0.5, -1.2, -1.0]))

@@ -654,7 +654,8 @@ class ImpedanceController:
         ahead of the tool, and of what the force measured, by more than that. While the force is
         above the contact threshold, not yet debounced, it advances by at most one control
         period per sample, as at the nominal rate (a starved controller's 3 samples can be
-        0.1 s apart: 1 mm of search).
+        0.1 s apart: 1 mm of search). It always advances by one control period a sample at
+        least (the nominal rate is never held back).
         """
         c = self.config
         dt = self._dt
@@ -666,7 +667,11 @@ class ImpedanceController:
         room = c.approach_max_lead - lead / speed   # [s] of descent still allowed
         if self._debounce > 0:
             room = min(room, c.control_period)
-        advance = min(max(room, 0.0), dt)
+        # At least one control period a sample: a servo held by joint friction follows only
+        # once its command leads by the break-away error, so a hold at the nominal rate would
+        # never end (case D's moving tare stalled); a starved controller still advances only
+        # a period per sample it answers.
+        advance = min(max(room, c.control_period), dt)
         self._search_held += dt - advance
         self._search_share = advance / dt
 

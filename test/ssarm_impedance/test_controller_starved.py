@@ -122,6 +122,35 @@ def _detection_samples(model, stamps: list[float], force: float = 1.5,
     return None
 
 
+def test_a_servo_held_by_friction_and_backlash_still_finds_the_table() -> None:
+    # Case D's simulator (LuGre friction, backlash) with a moving tare at the nominal rate: the
+    # tool follows the descent only once its command leads by the break-away error, more than
+    # approach.max_lead x the search speed; the search held back by max_lead waited for it
+    # forever (it ended in `approach`). At least one control period a sample now.
+    from ssarm_force_estimator.model import RobotModel
+    from ssarm_force_estimator.resources import config_dir
+    from ssarm_sim.simulator import SimConfig, Simulator
+
+    root = config_dir()
+    sim = Simulator(SimConfig.from_yaml(root / 'sim.yaml', root / 'case_d.yaml',
+                                        overrides={'scenario': 'wiping'}))
+    model = RobotModel.from_urdf(str(root / 'ssarm3.urdf'), 'base_link', 'tool0')
+    config = ImpedanceConfig.from_yaml(root / 'impedance.yaml',
+                                       overrides={'feedback': 'ft_sensor', 'tare.moving': True})
+    controller = ImpedanceController(model, config)
+    command = None
+    try:
+        while True:
+            sample = sim.step(command)
+            out = controller.step(sample.t, sample.q, float(sample.wrench[2]), sample.t)
+            command = out.q
+            if out.phase in (Phase.CONTACT, Phase.ERROR) or sample.t > 8.0:
+                break
+    finally:
+        sim.close()
+    assert out.phase == Phase.CONTACT, out.phase
+
+
 def test_the_contact_debounce_is_a_time_of_the_force_stamps(model) -> None:
     """debounce control periods of stamps, and at least 3 samples when they come sparsely."""
     need = ESTIMATED.debounce

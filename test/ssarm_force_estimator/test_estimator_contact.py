@@ -34,8 +34,10 @@ def test_a_push_on_the_forearm_shows_in_the_joint_torques_and_as_contact(ros_con
         'force': {'segments': [{'start': PUSH[0], 'end': PUSH[1], 'link': 'link_3',
                                 'point': [0.0, 0.0, 0.15], 'frame': 'tool',
                                 'kind': 'constant', 'value': [0.0, 5.0, 0.0]}]}}))
+    # Paced at real time, as an arm is: unpaced, the simulator outran the estimator's input queue
+    # and a CI run lost 5.6 % of the samples (2092 of 2215 answered).
     sim = SimNode(context=ros_context, parameter_overrides=[
-        Parameter('scenario', value=str(scenario)), Parameter('real_time_factor', value=0.0),
+        Parameter('scenario', value=str(scenario)), Parameter('real_time_factor', value=1.0),
         Parameter('qos_reliable', value=True), Parameter('wait_for_subscribers', value=2)])
     est = EstimatorNode(context=ros_context, parameter_overrides=[
         Parameter('reliable', value=True)])          # the arm from the sim's /robot_description

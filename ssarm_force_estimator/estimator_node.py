@@ -39,6 +39,7 @@ from ssarm_force_estimator.estimation.calibration_file import (
 )
 from ssarm_force_estimator.estimation.config import NODE_NAME
 from ssarm_force_estimator.estimation.contact import ContactDetector
+from ssarm_force_estimator.estimation.estimator import Estimator
 from ssarm_force_estimator.estimation.factory import warm_up
 from ssarm_force_estimator.model import RobotModel
 from ssarm_force_estimator.node_description import PARAMETERS as DESCRIPTION_PARAMETERS
@@ -282,6 +283,15 @@ class EstimatorNode(Node):
             self.estimator.close()
         super().destroy_node()
 
+    def _install(self, model: RobotModel, estimator: Estimator) -> None:
+        """Run `estimator` on `model` from the next sample; stop the old one's worker, if any."""
+        if estimator.online is not None:   # real time: an online refit is taken when ready
+            estimator.online.wait_for_refits = False
+        old, self.model, self.estimator = self.estimator, model, estimator
+        if old is not None:
+            old.close()   # its online calibration worker (calibration: online)
+        self._index_cache.clear()
+
     def _use_model(self, model: RobotModel, source: str) -> None:
         """Run on this arm from now on (ValueError if the parameters do not fit it)."""
         config = self._calibrated_config(model)
@@ -292,12 +302,7 @@ class EstimatorNode(Node):
         warm_up(model, self.config)   # compiled kernels ready before the first sample
         self._detector = self._contact_detector(self.config, estimator)
         self._torque_encoder = JointStateEncoder(tuple(model.joint_names))
-        if self.estimator is not None:   # its online calibration worker, if any
-            self.estimator.close()
-        if estimator.online is not None:   # real time: an online refit is taken when ready
-            estimator.online.wait_for_refits = False
-        self.model, self.estimator = model, estimator
-        self._index_cache.clear()
+        self._install(model, estimator)
         if self.received:   # samples came before: the estimate starts after the last of them
             self._event('start')
         self.get_logger().info(
@@ -350,11 +355,7 @@ class EstimatorNode(Node):
                     estimator.calibrated = True
                     estimator.r_tare = None if old.r_tare is None else old.r_tare.copy()
                     estimator.reset()
-                if estimator.online is not None:   # real time: a refit is taken when ready
-                    estimator.online.wait_for_refits = False
-                self.model, self.estimator = model, estimator
-                old.close()   # its online calibration worker, if any
-                self._index_cache.clear()
+                self._install(model, estimator)
                 self._description.set_links(*links)
             if self.estimator is not None:   # thresholds, or the stiction band of a new fit
                 self._detector = self._contact_detector(config, self.estimator)

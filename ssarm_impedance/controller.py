@@ -660,8 +660,8 @@ class ImpedanceController:
         c = self.config
         dt = self._dt
         self._search_share = 1.0
-        if c.approach_max_lead <= 0.0 or dt <= 0.0 or self._q_measured is None:
-            return
+        if c.approach_max_lead <= 0.0 or dt <= c.control_period or self._q_measured is None:
+            return   # at the nominal rate it advances by dt whatever the lead (below)
         lead = float(NORMAL @ (self._tool_position(self._q_measured) - self.p_cmd)) \
             - self._follow_offset
         room = c.approach_max_lead - lead / speed   # [s] of descent still allowed

@@ -9,7 +9,8 @@ watchdog then holds the arm). Publishes ~/state (std_msgs/String, latched, on ev
 change) and ~/desired_wrench (the force reference, stamped like the command). At the `tare`
 pause just above the table it asks the estimator to tare over the samples of the pause: a
 std_msgs/Header stamped with the pause's first JointState on `<tare.service>_from`
-(ssarm_estimator's ~/tare_from) if that topic has a subscriber, else a call of `tare.service`
+(ssarm_estimator's ~/tare_from) if the node serving `tare.service` subscribes to it (a recorder
+listening does not count), else a call of `tare.service`
 (std_srvs/Trigger: from when the estimator handles it). Service ~/start (std_srvs/Trigger)
 restarts a finished task.
 """
@@ -27,7 +28,7 @@ from rcl_interfaces.msg import (
     ParameterDescriptor,
     SetParametersResult,
 )
-from rclpy.node import Node
+from rclpy.node import Node, NodeNameNonExistentError
 from rclpy.parameter import Parameter
 from rclpy.qos import (
     DurabilityPolicy,
@@ -308,7 +309,7 @@ class ImpedanceNode(Node):
         if client is None:
             return
         stamped = self._tare_from_pub
-        if stamped is not None and stamped.get_subscription_count() > 0:
+        if stamped is not None and self._stamped_tare_listened():
             # The pause lasts tare.duration from this JointState: the estimator tares over the
             # samples from its stamp, however late this arrives (refused there once the
             # estimator is a whole tare_duration past it).
@@ -337,6 +338,26 @@ class ImpedanceNode(Node):
                 self.get_logger().info(f'force estimate re-zeroed: {result.message}')
 
         future.add_done_callback(done)
+
+    def _stamped_tare_listened(self) -> bool:
+        """Whether the node serving tare.service subscribes to its stamped topic.
+
+        Another subscriber (a recorder of every topic, a monitor) does not tare anything: with
+        only such listeners the request is the std_srvs/Trigger call.
+        """
+        stamped = self._tare_from_pub
+        if stamped is None or stamped.get_subscription_count() == 0:
+            return False
+        service = self._tare_client.service_name
+        for info in self.get_subscriptions_info_by_topic(stamped.topic_name):
+            try:
+                services = self.get_service_names_and_types_by_node(info.node_name,
+                                                                    info.node_namespace)
+            except (NodeNameNonExistentError, RuntimeError):   # it left between the queries
+                continue
+            if any(name == service for name, _ in services):
+                return True
+        return False
 
     def _send(self, stamp_msg: tuple[int, int], q: np.ndarray, force_reference: float) -> None:
         # Raw CDR from templates (cdr.py): no message objects to build and convert.

@@ -202,14 +202,20 @@ def test_invalid_gains_are_rejected_on_set_and_on_start(start, ros_context) -> N
 
 def test_the_tare_request_names_the_pause_s_first_stamp_else_calls_the_service(
         ros_context) -> None:
-    """The estimate re-zeroed over the pause's samples (~/tare_from), else std_srvs/Trigger."""
+    """The estimate re-zeroed over the pause's samples (~/tare_from), else std_srvs/Trigger.
+
+    The stamped topic counts only if the node serving the tare listens to it: a recorder of
+    every topic subscribing to it does not make the controller skip the Trigger.
+    """
     from ssarm_impedance.node import ImpedanceNode
 
     impedance = ImpedanceNode(context=ros_context, parameter_overrides=[
         Parameter('urdf_path', value=str(default_urdf_path())),
         Parameter('tare.service', value='/arm/tare')])
-    peer = Node('tare_peer', context=ros_context)
+    arm = Node('arm', context=ros_context)           # serves /arm/tare, as an estimator's ~/tare
+    recorder = Node('recorder', context=ros_context)
     stamped: list[Header] = []
+    recorded: list[Header] = []
     calls = []
 
     def on_tare(request, response):
@@ -218,30 +224,38 @@ def test_the_tare_request_names_the_pause_s_first_stamp_else_calls_the_service(
         return response
 
     reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-    sub = peer.create_subscription(Header, '/arm/tare_from', stamped.append, reliable)
-    peer.create_service(Trigger, '/arm/tare', on_tare)
+    recorder.create_subscription(Header, '/arm/tare_from', recorded.append, reliable)
+    arm.create_service(Trigger, '/arm/tare', on_tare)
     executor = make_executor('single', ros_context)
-    executor.add_node(impedance)
-    executor.add_node(peer)
+    for node in (impedance, arm, recorder):
+        executor.add_node(node)
     try:
         spin_until(executor, lambda: impedance._tare_from_pub.get_subscription_count() > 0
                    and impedance._tare_client.service_is_ready(), 5.0)
-        # The pause starts at the JointState of 12.9 s: named to the nanosecond.
+        # Only the recorder listens to the stamped topic: the Trigger call.
+        assert not impedance._stamped_tare_listened()
+        impedance._request_tare((11, 0))
+        spin_until(executor, lambda: calls == [1], 5.0)
+        assert recorded == [] and impedance.tares_requested == 1
+        # The tare's server listens too: the pause starts at the JointState of 12.9 s, named
+        # to the nanosecond, and no Trigger.
+        sub = arm.create_subscription(Header, '/arm/tare_from', stamped.append, reliable)
+        spin_until(executor, impedance._stamped_tare_listened, 5.0)
         impedance._request_tare((12, 900_000_001))
         spin_until(executor, lambda: len(stamped) == 1, 5.0)
         assert (stamped[0].stamp.sec, stamped[0].stamp.nanosec) == (12, 900_000_001)
-        assert calls == [] and impedance.tares_requested == 1
-        # No estimator listens to the stamped topic: the std_srvs/Trigger call, as before.
-        peer.destroy_subscription(sub)
-        spin_until(executor, lambda: impedance._tare_from_pub.get_subscription_count() == 0,
-                   5.0)
+        assert calls == [1] and impedance.tares_requested == 2
+        # No estimator listens to the stamped topic any more: the std_srvs/Trigger call again.
+        arm.destroy_subscription(sub)
+        spin_until(executor, lambda: not impedance._stamped_tare_listened(), 5.0)
         impedance._request_tare((14, 0))
-        spin_until(executor, lambda: calls == [1], 5.0)
-        assert len(stamped) == 1 and impedance.tares_requested == 2
+        spin_until(executor, lambda: calls == [1, 1], 5.0)
+        assert len(stamped) == 1 and impedance.tares_requested == 3
     finally:
         executor.shutdown()
         impedance.destroy_node()
-        peer.destroy_node()
+        arm.destroy_node()
+        recorder.destroy_node()
 
 
 def test_the_default_tare_names_reach_the_estimator_s_stamped_tare(ros_context) -> None:
@@ -257,8 +271,7 @@ def test_the_default_tare_names_reach_the_estimator_s_stamped_tare(ros_context) 
     executor.add_node(impedance)
     executor.add_node(estimator)
     try:
-        spin_until(executor, lambda: impedance._tare_from_pub.get_subscription_count() > 0,
-                   5.0)
+        spin_until(executor, impedance._stamped_tare_listened, 5.0)
         impedance._request_tare((20, 0))
         # The estimator (no sample yet) waits for the pause's first sample.
         spin_until(executor, lambda: estimator._tare_due is not None, 5.0)

@@ -129,6 +129,12 @@ ssarm_impedance:
     tracking:
       gain: 0.5           # 0: off
       time_constant: 0.5  # s
+      integral_time: 0.0  # s: from the first stroke on, + the integral of the tracking error's
+      #                     change / this (the tool follows the law's height while the servo's
+      #                     offset drifts along the stroke: sag, backlash; 0: off)
+      estimated_integral_time: 0.1  # s, the same with feedback estimated (0: integral_time):
+      #                     its slow law (estimated_damping) would follow that drift with a
+      #                     force error of B x its rate (docs/impedance.md, "case C")
     # What the gain check assumes of the inner loop: the sim's servo as measured from the tool's
     # height command to its height in contact (fitted 87-88 rad/s, damping 1.36-1.38, plus one
     # sample; 60 rad/s / 0.9 until 2026-12-15 was per joint on the nominal inertia).

@@ -25,13 +25,19 @@ its setpoint has moved by about stiction/kp; the correction moves the setpoint a
 as soon as the encoders show that the tool does not follow, without waiting for the force error
 (slow and, with an estimated force, noisy). The high-pass leaves steady offsets (gravity, the
 contact's push on the servo, backlash) alone. It is part of the loop that the check closes.
+Its integral part (`integral_time`, off unless started: the controller starts it with the wipe)
+adds (1 / integral_time) x the integral of the tracking error's change since the start, so the
+tool keeps following its reference while the offset changes slowly along a stroke (the
+pose-dependent sag of a servo or a backlashed joint): without it a type-1 law follows that
+change only with a force error of B times its rate, which a slow loop (a large B for a noisy
+estimate) makes large. It is part of the checked loop too.
 
 Paper law (eq. 41): x_d = x_e + (F_d - F_ext) / k_e, a pure stiffness inversion without memory.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import math
 
 import numpy as np
@@ -76,11 +82,14 @@ class TrackingCorrection:
     """Feedback of the servo's measured tracking error along the normal (see the module text).
 
     command = reference + gain * highpass(previous reference - measured tool position), the
-    high-pass a first-order one of `time_constant`. gain 0 turns it off.
+    high-pass a first-order one of `time_constant`. gain 0 turns it off. With `integral_time`
+    > 0, once started (:meth:`TrackingFilter.start_integral`), plus the integral of that
+    tracking error's change since the start divided by `integral_time`.
     """
 
     gain: float = 0.5              # [-]
     time_constant: float = 0.5     # [s]
+    integral_time: float = 0.0     # [s]; 0: no integral part
 
 
 class TrackingFilter:
@@ -89,10 +98,21 @@ class TrackingFilter:
     def __init__(self, correction: TrackingCorrection) -> None:
         self.correction = correction
         self.low: float | None = None   # low-passed tracking error [m]; None: restart
+        self.integrating = False        # the integral part runs (start_integral)
+        self.zero: float | None = None  # the tracking error the integral holds [m]
+        self.integral = 0.0             # the integral part of the correction [m]
 
     def reset(self) -> None:
-        """Restart: the next update begins at zero correction (bumpless)."""
+        """Restart: the next update begins at zero correction (bumpless), no integral."""
         self.low = None
+        self.integrating = False
+        self.zero = None
+        self.integral = 0.0
+
+    def start_integral(self) -> None:
+        """Hold the tracking error from the next update on (if integral_time > 0)."""
+        self.integrating = True
+        self.zero = None
 
     def update(self, tracking_error: float, dt: float) -> float:
         """Return the correction [m] to add to the command for this tracking error [m]."""
@@ -101,7 +121,11 @@ class TrackingFilter:
             self.low = tracking_error
         elif c.time_constant > 0.0:
             self.low += min(dt / c.time_constant, 1.0) * (tracking_error - self.low)
-        return c.gain * (tracking_error - self.low)
+        if self.integrating and c.integral_time > 0.0:   # else the integral is held
+            if self.zero is None:
+                self.zero = tracking_error
+            self.integral += dt / c.integral_time * (tracking_error - self.zero)
+        return c.gain * (tracking_error - self.low) + self.integral
 
 
 def closed_loop_matrix(gains: AdmittanceGains, dt: float, environment_stiffness: float,
@@ -113,7 +137,9 @@ def closed_loop_matrix(gains: AdmittanceGains, dt: float, environment_stiffness:
     States: integral force u_i (only when K_i > 0), offset x and rate v of the admittance; tool
     position z and rate w of the servo tracking its command (semi-implicit Euler, like the
     admittance); the low-passed tracking error h of the tracking correction (only when its gain
-    is > 0: the command is then r + g (r_prev - z - h), r the force law's reference);
+    is > 0: the command is then r + g (r_prev - z - h), r the force law's reference); the
+    integral s of the tracking error (only with `integral_time` T > 0: s += dt / T (r_prev -
+    z), added to the command);
     `delay` samples of measured force; with a rate gain K_r > 0 the previous fed-back force and
     the low-passed rate q of the fed-back force (the reference is then x + K_r q, as
     :meth:`Admittance.lead` computes it). The contact is a spring of stiffness k_e with a damper
@@ -130,10 +156,12 @@ def closed_loop_matrix(gains: AdmittanceGains, dt: float, environment_stiffness:
     alpha = min(dt / tracking.time_constant, 1.0) if tracking.time_constant > 0.0 else 0.0
     kr, beta = gains.rate_gain, _rate_filter_weight(gains.rate_time_constant, dt)
     de = environment_damping
-    n = 8 + delay
+    ti = tracking.integral_time
+    n = 9 + delay
     unit = np.eye(n)
     iu, ix, iv, iz, iw, ih = range(6)
     ip, iq = 6 + delay, 7 + delay   # previous fed-back force, its low-passed rate
+    i_s = 8 + delay                 # the tracking error's integral
     measured = -ke * unit[iz] - de * unit[iw]
     error = measured if delay == 0 else unit[6 + delay - 1]
     a = np.zeros((n, n))
@@ -146,7 +174,8 @@ def closed_loop_matrix(gains: AdmittanceGains, dt: float, environment_stiffness:
     # last cycle's reference (the law's offset and its lead) minus the position now
     tracking_error = unit[ix] + kr * unit[iq] - unit[iz]
     a[ih] = unit[ih] + alpha * (tracking_error - unit[ih])
-    command = a[ix] + kr * a[iq] + g * (tracking_error - a[ih])
+    a[i_s] = unit[i_s] + (dt / ti * tracking_error if ti > 0.0 else 0.0)
+    command = a[ix] + kr * a[iq] + g * (tracking_error - a[ih]) + a[i_s]
     a[iw] = unit[iw] + dt * (wn * wn * (command - unit[iz]) - 2.0 * zeta * wn * unit[iw])
     a[iz] = unit[iz] + dt * a[iw]
     if delay > 0:
@@ -156,7 +185,7 @@ def closed_loop_matrix(gains: AdmittanceGains, dt: float, environment_stiffness:
     # A state that nothing feeds back (u_i without K_i, h without the correction, the rate
     # without K_r) is a constant, not a mode of the loop.
     keep = [i for i in range(n) if not (i == iu and ki == 0.0) and not (i == ih and g == 0.0)
-            and not (i in (ip, iq) and kr == 0.0)]
+            and not (i in (ip, iq) and kr == 0.0) and not (i == i_s and ti <= 0.0)]
     return a[np.ix_(keep, keep)]
 
 
@@ -189,6 +218,7 @@ def validate_gains(gains: AdmittanceGains, dt: float, environment_stiffness: flo
               'inner_loop.natural_frequency': inner.natural_frequency,
               'inner_loop.damping_ratio': inner.damping_ratio,
               'tracking.gain': tracking.gain, 'tracking.time_constant': tracking.time_constant,
+              'tracking.integral_time': tracking.integral_time,
               'rate_gain': gains.rate_gain, 'rate_time_constant': gains.rate_time_constant,
               'environment_damping': environment_damping}
     for name, value in values.items():
@@ -201,7 +231,8 @@ def validate_gains(gains: AdmittanceGains, dt: float, environment_stiffness: flo
         if values[name] <= 0.0:
             reasons.append(f'{name} must be > 0, got {values[name]}')
     for name in ('stiffness', 'integral_gain', 'tracking.gain', 'tracking.time_constant',
-                 'rate_gain', 'rate_time_constant', 'environment_damping'):
+                 'tracking.integral_time', 'rate_gain', 'rate_time_constant',
+                 'environment_damping'):
         if values[name] < 0.0:
             reasons.append(f'{name} must be >= 0, got {values[name]}')
     if not 0 <= inner.delay <= 200:
@@ -210,15 +241,18 @@ def validate_gains(gains: AdmittanceGains, dt: float, environment_stiffness: flo
         return reasons
     # The surface's damping is known as a bound: it steadies the slow modes and raises the force
     # rate that the lead feeds back, so the loop must be stable without it and with all of it.
-    rho = max(spectral_radius(gains, dt, environment_stiffness, inner, tracking, damping)
-              for damping in {0.0, environment_damping})
+    # The tracking integral runs in part of the contact only: stable without it and with it.
+    rho = max(spectral_radius(gains, dt, environment_stiffness, inner, loop, damping)
+              for damping in {0.0, environment_damping}
+              for loop in {tracking, replace(tracking, integral_time=0.0)})
     if not rho < STABILITY_MARGIN:
         reasons.append(
             f'unstable at dt={dt:g} s against a contact of {environment_stiffness:g} N/m '
             f'and {environment_damping:g} N s/m behind a {inner.natural_frequency:g} rad/s '
-            f'servo and {inner.delay} samples of delay (tracking gain {tracking.gain:g}, rate '
-            f'gain {gains.rate_gain:g}): spectral radius {rho:.4f} >= {STABILITY_MARGIN}; '
-            'increase damping, or lower integral_gain, tracking.gain or rate_gain')
+            f'servo and {inner.delay} samples of delay (tracking gain {tracking.gain:g}, '
+            f'integral time {tracking.integral_time:g} s, rate gain {gains.rate_gain:g}): '
+            f'spectral radius {rho:.4f} >= {STABILITY_MARGIN}; increase damping or '
+            'tracking.integral_time, or lower integral_gain, tracking.gain or rate_gain')
     return reasons
 
 

@@ -204,6 +204,16 @@ PARAMS: dict[str, Param] = {
     'tracking.time_constant': Param(TrackingCorrection.time_constant, 'high-pass time constant '
                                     'of that tracking error: steadier offsets are left alone '
                                     '[s]', bounds=(0.01, 100.0)),
+    'tracking.integral_time': Param(TrackingCorrection.integral_time, 'from the first stroke '
+                                    'on, add the integral of the tracking error\'s change '
+                                    'divided by this, so the tool follows the force law\'s '
+                                    'height while the servo\'s offset drifts along the stroke '
+                                    '(0: off) [s]', bounds=(0.0, 100.0)),
+    'tracking.estimated_integral_time': Param(0.1, 'tracking.integral_time with feedback '
+                                              'estimated (0: tracking.integral_time): its slow '
+                                              'law follows a drifting offset with a force '
+                                              'error of its damping x the drift rate [s]',
+                                              bounds=(0.0, 100.0)),
     'inner_loop.natural_frequency': Param(InnerLoop.natural_frequency,
                                           'servo bandwidth assumed by the gain check [rad/s]'),
     'inner_loop.damping_ratio': Param(InnerLoop.damping_ratio,
@@ -307,6 +317,8 @@ class ImpedanceConfig:
     admittance_rate_time_constant: float = PARAMS['admittance.rate_time_constant'].default
     tracking_gain: float = PARAMS['tracking.gain'].default
     tracking_time_constant: float = PARAMS['tracking.time_constant'].default
+    tracking_integral_time: float = PARAMS['tracking.integral_time'].default
+    tracking_estimated_integral_time: float = PARAMS['tracking.estimated_integral_time'].default
     inner_loop_natural_frequency: float = PARAMS['inner_loop.natural_frequency'].default
     inner_loop_damping_ratio: float = PARAMS['inner_loop.damping_ratio'].default
     inner_loop_delay: int = PARAMS['inner_loop.delay'].default
@@ -404,9 +416,13 @@ class ImpedanceConfig:
                                rate_time_constant=self.admittance_rate_time_constant)
 
     def tracking(self) -> TrackingCorrection:
-        """Return the tracking correction along the normal."""
+        """Return the tracking correction along the normal (the integral of this feedback)."""
+        integral_time = self.tracking_integral_time
+        if self.feedback == 'estimated' and self.tracking_estimated_integral_time > 0.0:
+            integral_time = self.tracking_estimated_integral_time
         return TrackingCorrection(gain=self.tracking_gain,
-                                  time_constant=self.tracking_time_constant)
+                                  time_constant=self.tracking_time_constant,
+                                  integral_time=integral_time)
 
     def inner_loop(self) -> InnerLoop:
         """Return the inner-loop model of the gain check."""

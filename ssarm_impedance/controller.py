@@ -367,7 +367,7 @@ class ImpedanceController:
         minus the tool height of the measured joints; see admittance.TrackingCorrection.
         """
         previous, self._z_reference = self._z_reference, z_reference
-        if self.config.tracking_gain == 0.0:
+        if self.config.tracking_gain == 0.0 and self.tracking.correction.integral_time == 0.0:
             self.tracking.reset()   # switched on later: it starts from zero correction again
             return 0.0
         if previous is None or self._q_measured is None:
@@ -789,6 +789,10 @@ class ImpedanceController:
         self._line = Line(here if index == 0 else start, end, c.wipe_speed,
                           c.wipe_acceleration)
         self._stroke = index
+        if index == 0:
+            # The contact has settled (wipe.settle_time): from here on the tracking integral
+            # (tracking.integral_time) holds the servo's tracking error where it is now.
+            self.tracking.start_integral()
         if self.phase != Phase.WIPE:
             self._set_phase(Phase.WIPE)
         else:

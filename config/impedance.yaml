@@ -100,8 +100,9 @@ ssarm_impedance:
     admittance:
       mass: 1.0         # kg
       damping: 150.0    # N s/m (300 before the lead of rate_gain: its phase allows a faster loop)
-      estimated_damping: 1200.0  # N s/m with feedback estimated (0: damping): a slower force
-      #                            loop passes less of the estimate's noise (docs/impedance.md)
+      estimated_damping: 1500.0  # N s/m with feedback estimated (0: damping): a slower force
+      #                            loop passes less of the estimate's noise (docs/impedance.md;
+      #                            1200 until the tracking integral took the sag drift out)
       stiffness: 0.0    # N/m
       integral_gain: 0.0  # 1/s
       max_offset: 0.03  # m

@@ -177,7 +177,7 @@ PARAMS: dict[str, Param] = {
     'admittance.mass': Param(AdmittanceGains.mass, 'admittance mass M_d [kg]'),
     'admittance.damping': Param(150.0, 'admittance damping B_d [N s/m] (with the lead of '
                                 'admittance.rate_gain; 300 without it)'),
-    'admittance.estimated_damping': Param(1200.0, 'admittance damping with feedback estimated '
+    'admittance.estimated_damping': Param(1500.0, 'admittance damping with feedback estimated '
                                           '[N s/m]: a slower force loop passes less of the '
                                           'estimate\'s noise (0: admittance.damping)',
                                           bounds=(0.0, 1000000.0)),

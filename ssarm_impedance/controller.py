@@ -350,9 +350,9 @@ class ImpedanceController:
     def _admittance_offset(self, force_error: float, dt: float) -> float:
         """Advance the admittance by dt in steps of at most control_period (docs/impedance.md).
 
-        Its explicit integration of the damper is stable only for steps below 2 M / B (1.7 ms
-        with estimated_damping 1200): a JointState lost or skipped (dt of 2 ms and more) would
-        otherwise multiply the offset's rate by 1 - B dt / M (-1.4 at 2 ms, -11 at 10 ms).
+        Its explicit integration of the damper is stable only for steps below 2 M / B (1.3 ms
+        with estimated_damping 1500): a JointState lost or skipped (dt of 2 ms and more) would
+        otherwise multiply the offset's rate by 1 - B dt / M (-2 at 2 ms, -14 at 10 ms).
         The force error is held over the sub-steps, as over the missing samples.
         """
         steps = max(1, math.ceil(dt / self.config.control_period - 1e-6))

@@ -112,7 +112,7 @@ def test_closed_loop_on_the_estimated_force_reaches_the_table_holds_2_n_and_stro
     retuned_at = probe.last
     result = impedance.set_parameters_atomically([
         Parameter('admittance.stiffness', value=2000.0),
-        Parameter('admittance.estimated_damping', value=1500.0),
+        Parameter('admittance.estimated_damping', value=1200.0),
         Parameter('admittance.integral_gain', value=8.0)])
     assert result.successful, result.reason
     spin_until(executor, lambda: probe.phase in ('done', 'error'), wall_limit=120.0)

@@ -44,7 +44,7 @@ def test_the_integral_waits_for_its_start_then_holds_the_error_bumplessly() -> N
 
 
 def test_the_stability_check_includes_the_integral_with_and_without_it() -> None:
-    gains, inner = AdmittanceGains(damping=1200.0), InnerLoop(delay=10)
+    gains, inner = AdmittanceGains(damping=1500.0), InnerLoop(delay=10)
     plain = TrackingCorrection()
     with_it = replace(plain, integral_time=0.1)
     assert spectral_radius(gains, DT, KE, inner, with_it) != spectral_radius(gains, DT, KE,
@@ -117,9 +117,9 @@ def wipe_force(model, config: ImpedanceConfig, slope: float) -> tuple[np.ndarray
 
 
 def test_the_integral_holds_the_force_while_the_sag_drifts_along_the_stroke(model) -> None:
-    # The slow law of an estimated force (estimated_damping 1200) follows a sag that drifts by
-    # 1 mm per 0.1 m of stroke (0.5 mm/s at 5 cm/s) with an error of B x rate = 0.6 N; the
-    # integral takes the drift into the command instead.
+    # The slow law of an estimated force (estimated_damping) follows a sag that drifts by
+    # 1 mm per 0.1 m of stroke (0.5 mm/s at 5 cm/s) with an error of B x rate (0.75 N at B
+    # 1500); the integral takes the drift into the command instead.
     config = ImpedanceConfig(feedback='estimated', wipe_start=(0.45, -0.05),
                              wipe_end=(0.45, 0.05), approach_height=0.01,
                              wipe_settle_time=0.3, lift_height=0.02,

@@ -75,6 +75,10 @@ class Options:
     acceleration: float = 1.0       # m/s^2 of the search and probe reversals
     hold_gain: float = 30.0         # 1/s, integral position loop on the measured height
     damping_given: bool = False     # probe down: take table.damping x speed off the intercept
+    cycles: int = 1                 # probe updown: down-up pairs before the fit
+    velocity_term: bool = False     # probe updown: F = a + s z + c dz/dt (one intercept, the
+    #                                 tool's measured rate: legs of unequal speed) instead of
+    #                                 an intercept per direction
 
 
 @dataclass
@@ -106,7 +110,9 @@ class RampHold:
     tare_at: float | None = None
     free_std: list[float] = field(default_factory=list)
     heights: deque = field(default_factory=deque)
-    legs: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
+    legs: dict[tuple[str, int], list[tuple[float, float]]] = field(default_factory=dict)
+    cycle: int = 0
+    rise_to: float = 0.0             # command height the descent starts from [m]
     run: int = 0                     # well-determined samples in a row past a leg's end level
     ident: Identification = field(default_factory=Identification)
     line: Line | None = None
@@ -143,18 +149,26 @@ class RampHold:
         return std <= self.options.std_ratio * float(np.median(self.free_std))
 
     def _fit(self) -> Identification:
-        """F = a_leg + s z on each leg's band samples, a common slope; z_d from the mean a."""
+        """F = a_leg + s z on each leg's band samples, a common slope; z_d from the mean a.
+
+        With `velocity_term`: F = a + s z + c dz/dt, z_d where a + s z = F_d (at rest).
+        """
         c, o = self.config, self.options
         names = ['down'] if o.probe == 'down' else ['down', 'up']
-        rows, rhs, counts = [], [], []
-        for j, name in enumerate(names):
-            band = [(z, f) for z, f in _in_contact(self.legs.get(name, []), name == 'down',
-                                                   o.low * c.desired_force)
+        rate = o.velocity_term and o.probe == 'updown'
+        rows, rhs, counts = [], [], [0] * len(names)
+        for (name, _), leg in sorted(self.legs.items()):
+            j = names.index(name)
+            band = [(z, f, v) for z, f, v in _in_contact(leg, name == 'down',
+                                                         o.low * c.desired_force)
                     if o.low * c.desired_force <= f <= o.top * c.desired_force]
-            counts.append(len(band))
-            for z, f in band:
-                row = [0.0] * len(names) + [z]
-                row[j] = 1.0
+            counts[j] += len(band)
+            for z, f, v in band:
+                if rate:
+                    row = [1.0, v, z]
+                else:
+                    row = [0.0] * len(names) + [z]
+                    row[j] = 1.0
                 rows.append(row)
                 rhs.append(f)
         ident = Identification(samples=tuple(counts))
@@ -163,7 +177,7 @@ class RampHold:
             return ident
         solution, *_ = np.linalg.lstsq(np.array(rows), np.array(rhs), rcond=None)
         slope = float(solution[-1])
-        intercept = float(np.mean(solution[:-1]))
+        intercept = float(solution[0] if rate else np.mean(solution[:-1]))
         if o.probe == 'down' and o.damping_given:
             intercept -= c.table_damping * o.search_speed
         ident.slope = slope
@@ -187,7 +201,12 @@ class RampHold:
                 self.z_ref, self.v_ref = float(ctl.p_cmd[2]), 0.0
                 self.xy = ctl.p_cmd[:2].copy()
                 self.clock = 0.0
-                self._set('approach')
+                # a sagging servo (case D's backlash: 13 mm) leaves the tool below its command
+                z = float(ctl.model.fk(q)[2, 3])
+                request_at = c.table_height + c.tare_height \
+                    + 1.5 * o.search_speed * self.tare_window
+                self.rise_to = self.z_ref + max(request_at + 0.002 - z, 0.0)
+                self._set('rise')
             elif out.phase not in (Phase.MOVE_TO_START, Phase.WAITING):
                 self._set('error')
             return out.q, False
@@ -209,9 +228,12 @@ class RampHold:
         if self.phase in ('down', 'up'):
             self.log.append((self.phase, z_paired, force, force_std or 0.0, v_paired,
                              cruise and moving and determined, t))
-        if self.phase == 'approach':
+        request_at = c.table_height + c.tare_height + 1.5 * leg_speed * self.tare_window
+        if self.phase == 'rise':   # the tool (encoders) starts the descent above request_at
+            if self._goto(dt, self.rise_to):
+                self._set('approach')
+        elif self.phase == 'approach':
             self._track(dt, -leg_speed)
-            request_at = c.table_height + c.tare_height + 1.5 * leg_speed * self.tare_window
             if self.tare_at is None and cruise and z <= request_at:
                 self.tare_at = self.clock
                 tare = True
@@ -222,7 +244,7 @@ class RampHold:
         elif self.phase == 'down':
             self._track(dt, -leg_speed)
             if cruise and moving and v_paired < 0.0 and determined:
-                self.legs.setdefault('down', []).append((z_paired, force))
+                self.legs.setdefault(('down', self.cycle), []).append((z_paired, force, v_paired))
                 self.run = self.run + 1 if force > o.top * c.desired_force else 0
             if self.run >= 5:
                 self.run = 0
@@ -234,12 +256,16 @@ class RampHold:
         elif self.phase == 'up':
             self._track(dt, leg_speed)
             if cruise and moving and v_paired > 0.0 and determined:
-                self.legs.setdefault('up', []).append((z_paired, force))
+                self.legs.setdefault(('up', self.cycle), []).append((z_paired, force, v_paired))
                 self.run = self.run + 1 if force < o.low * c.desired_force else 0
             if self.run >= 5 or z > c.table_height + c.approach_contact_margin:
                 self.run = 0
-                self.ident = self._fit()
-                self._set('to_z_d')
+                self.cycle += 1
+                if self.cycle < o.cycles:
+                    self._set('down')
+                else:
+                    self.ident = self._fit()
+                    self._set('to_z_d')
         if self.phase == 'to_z_d' and self.phase_start == self.clock:
             if not math.isfinite(self.ident.z_d):
                 self._set('lift_start')
@@ -264,7 +290,8 @@ class RampHold:
                         self._start_stroke(self.stroke + 1)
                     else:
                         self._set('lift_start')
-        if self.z_ref < c.table_height - c.approach_max_depth or force > c.max_force:
+        if self.phase not in ('lift', 'done') and (
+                self.z_ref < c.table_height - c.approach_max_depth or force > c.max_force):
             self.ident.message = self.ident.message or 'too deep or over-force'
             self._set('lift_start')
         if self.phase == 'lift_start':
@@ -293,21 +320,28 @@ class RampHold:
         self._set('wipe')
 
 
-def _in_contact(leg: list[tuple[float, float]], down: bool, level: float,
-                window: int = 15) -> list[tuple[float, float]]:
+def _in_contact(leg: list[tuple[float, float, float]], down: bool, level: float,
+                window: int = 15) -> list[tuple[float, float, float]]:
     """The leg's samples in contact, from the deepest on.
 
     Until its running mean drops below level: noise in free space crosses the fit's band for
     single samples.
     """
     samples = leg[::-1] if down else leg
-    kept: list[tuple[float, float]] = []
+    kept: list[tuple[float, float, float]] = []
     for n, pair in enumerate(samples):
-        recent = [f for _, f in samples[max(n - window + 1, 0):n + 1]]
+        recent = [p[1] for p in samples[max(n - window + 1, 0):n + 1]]
         if n >= window and float(np.mean(recent)) < level:
             break
         kept.append(pair)
     return kept
+
+
+def _ready_after_touch(trace: wiping_demo.Trace) -> float:
+    """Seconds from the first touch (true force) to the hold at z_d (the judge skips 1 s)."""
+    touch = next((t for t, f in sorted(trace.truth.items()) if f[2] > 0.0), None)
+    hold = next((t for t, phase in trace.phases if phase == 'contact'), None)
+    return math.nan if touch is None or hold is None else hold - touch
 
 
 def calibration(case: str, seed: int, directory: Path, sim_files: list[Path]) -> Path:
@@ -323,14 +357,17 @@ def calibration(case: str, seed: int, directory: Path, sim_files: list[Path]) ->
 
 def run(case: str, seed: int, options: Options, table_stiffness: float | None = None,
         calibration_dir: Path | None = None, estimator: dict[str, Any] | None = None,
-        max_time: float = 60.0) -> tuple[wiping_demo.Result, RampHold, float]:
+        max_time: float = 60.0, calibration_seed: int | None = None
+        ) -> tuple[wiping_demo.Result, RampHold, float]:
     """One run; returns the judge's result, the task (its identification) and k_true."""
     root = config_dir()
     sim_files = [root / f'case_{case}.yaml'] if case else []
     files: dict[str, list[Path]] = {'ssarm_sim': sim_files, 'ssarm_estimator': [],
                                     'ssarm_impedance': []}
     if calibration_dir is not None:
-        files['ssarm_estimator'].append(calibration(case, seed, calibration_dir, sim_files))
+        files['ssarm_estimator'].append(calibration(
+            case, seed if calibration_seed is None else calibration_seed, calibration_dir,
+            sim_files))
     sim_overrides: dict[str, Any] = {'seed': seed}
     if table_stiffness is not None:
         sim_overrides['table_stiffness'] = float(table_stiffness)
@@ -409,14 +446,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--std-ratio', type=float, default=1.25)
     parser.add_argument('--acceleration', type=float, default=1.0)
     parser.add_argument('--hold-gain', type=float, default=30.0)
+    parser.add_argument('--cycles', type=int, default=1, help='probe updown: down-up pairs')
+    parser.add_argument('--velocity-term', action='store_true',
+                        help='probe updown: fit F = a + s z + c dz/dt (the measured rate)')
     parser.add_argument('--estimator', default='{}', help='JSON: estimator parameter overrides')
     parser.add_argument('--calibration-dir', type=Path,
                         default=Path('results/wiping_core/calibrations'))
     parser.add_argument('--no-calibration', action='store_true')
+    parser.add_argument('--calibration-seed', type=int, default=None,
+                        help="every run with this seed's calibration (default: the run's)")
     args = parser.parse_args(argv)
     print(f'{"case":>4} {"ident":>9} {"k N/m":>6} {"v mm/s":>6} {"seed":>4} {"end":>5} '
           f'{"RMS %":>7} {"mean N":>7} {"z_d mm":>7} {"z_d N":>6} {"hold N":>7} '
-          f'{"slope N/mm":>10} {"samples":>8} {"wall s":>6}')
+          f'{"slope N/mm":>10} {"samples":>8} {"ready s":>7} {"wall s":>6}')
     rows: dict[tuple, list[float]] = {}
     for case in args.cases:
         name = '' if case == '-' else case
@@ -427,12 +469,14 @@ def main(argv: list[str] | None = None) -> int:
                                       top=args.top, low=args.low, std_ratio=args.std_ratio,
                                       acceleration=args.acceleration,
                                       hold_gain=args.hold_gain,
-                                      damping_given=args.damping_given)
+                                      damping_given=args.damping_given,
+                                      cycles=args.cycles,
+                                      velocity_term=args.velocity_term)
                     for seed in args.seeds:
                         result, task, k_true = run(
                             name, seed, options, k,
                             None if args.no_calibration else args.calibration_dir,
-                            json.loads(args.estimator))
+                            json.loads(args.estimator), calibration_seed=args.calibration_seed)
                         ident = task.ident
                         z_true = -2.0 / k_true   # table top at z = 0 (config/sim.yaml)
                         error = (ident.z_d - z_true) * 1000.0
@@ -441,11 +485,12 @@ def main(argv: list[str] | None = None) -> int:
                         rows.setdefault((case, identify, k, speed), []).append(
                             result.rms_percent)
                         samples = '/'.join(str(n) for n in ident.samples) or '-'
+                        ready = _ready_after_touch(task.trace)
                         print(f'{case:>4} {identify:>9} {k:6.0f} {speed * 1000:6.1f} '
                               f'{seed:>4} {result.final_phase:>5} {result.rms_percent:7.2f} '
                               f'{result.mean_force:7.3f} {error:7.4f} '
                               f'{-error / 1000.0 * k_true:6.3f} {-hold:7.3f} '
-                              f'{-ident.slope / 1000.0:10.2f} {samples:>8} '
+                              f'{-ident.slope / 1000.0:10.2f} {samples:>8} {ready:7.2f} '
                               f'{result.wall_time:6.1f} {ident.message}', flush=True)
     if len(args.seeds) > 1:
         print('\ncase ident k v: RMS % per seed, mean, max')

@@ -76,6 +76,8 @@ class Options:
     hold_gain: float = 30.0         # 1/s, integral position loop on the measured height
     damping_given: bool = False     # probe down: take table.damping x speed off the intercept
     cycles: int = 1                 # probe updown: down-up pairs before the fit
+    local_zero: float = 0.0         # > 0: the estimate's zero from the free descent this far
+    #                                 [m] above the contact (its slow wander since the tare)
     velocity_term: bool = False     # probe updown: F = a + s z + c dz/dt (one intercept, the
     #                                 tool's measured rate: legs of unequal speed) instead of
     #                                 an intercept per direction
@@ -156,11 +158,14 @@ class RampHold:
         c, o = self.config, self.options
         names = ['down'] if o.probe == 'down' else ['down', 'up']
         rate = o.velocity_term and o.probe == 'updown'
-        rows, rhs, counts = [], [], [0] * len(names)
+        rows, rhs, counts, zero = [], [], [0] * len(names), []
         for (name, _), leg in sorted(self.legs.items()):
             j = names.index(name)
-            band = [(z, f, v) for z, f, v in _in_contact(leg, name == 'down',
-                                                         o.low * c.desired_force)
+            contact = _in_contact(leg, name == 'down', o.low * c.desired_force)
+            if name == 'down' and contact and o.local_zero > 0.0:
+                enter = max(z for z, _, _ in contact)
+                zero += [f for z, f, _ in leg if enter + 2e-4 < z < enter + o.local_zero]
+            band = [(z, f, v) for z, f, v in contact
                     if o.low * c.desired_force <= f <= o.top * c.desired_force]
             counts[j] += len(band)
             for z, f, v in band:
@@ -178,6 +183,8 @@ class RampHold:
         solution, *_ = np.linalg.lstsq(np.array(rows), np.array(rhs), rcond=None)
         slope = float(solution[-1])
         intercept = float(solution[0] if rate else np.mean(solution[:-1]))
+        if zero:
+            intercept -= float(np.mean(zero))
         if o.probe == 'down' and o.damping_given:
             intercept -= c.table_damping * o.search_speed
         ident.slope = slope
@@ -447,6 +454,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--acceleration', type=float, default=1.0)
     parser.add_argument('--hold-gain', type=float, default=30.0)
     parser.add_argument('--cycles', type=int, default=1, help='probe updown: down-up pairs')
+    parser.add_argument('--local-zero', type=float, default=0.0,
+                        help='m: the zero from the free descent this far above the contact')
     parser.add_argument('--velocity-term', action='store_true',
                         help='probe updown: fit F = a + s z + c dz/dt (the measured rate)')
     parser.add_argument('--estimator', default='{}', help='JSON: estimator parameter overrides')
@@ -471,7 +480,8 @@ def main(argv: list[str] | None = None) -> int:
                                       hold_gain=args.hold_gain,
                                       damping_given=args.damping_given,
                                       cycles=args.cycles,
-                                      velocity_term=args.velocity_term)
+                                      velocity_term=args.velocity_term,
+                                      local_zero=args.local_zero)
                     for seed in args.seeds:
                         result, task, k_true = run(
                             name, seed, options, k,

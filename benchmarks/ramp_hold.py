@@ -48,18 +48,12 @@ from typing import Any
 
 import numpy as np
 
-from ssarm_force_estimator.estimation import EstimatorConfig, make_estimator
-from ssarm_force_estimator.estimation.calibration_file import apply_calibration_file
-from ssarm_force_estimator.model import RobotModel
-from ssarm_force_estimator.resources import config_dir
 from ssarm_graph import wiping_demo
-from ssarm_graph.bringup import graph, merged_params
 from ssarm_impedance.config import ImpedanceConfig
 from ssarm_impedance.controller import ImpedanceController, Line, Phase
-from ssarm_sim.simulator import SimConfig, Simulator
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from wiping_core import _flat  # the params files' sections as dotted names
+from wiping_core import rig  # the same simulator, calibration, estimator, config
 
 
 @dataclass
@@ -351,47 +345,17 @@ def _ready_after_touch(trace: wiping_demo.Trace) -> float:
     return math.nan if touch is None or hold is None else hold - touch
 
 
-def calibration(case: str, seed: int, directory: Path, sim_files: list[Path]) -> Path:
-    """The free-motion calibration file of this case and seed (as benchmarks/wiping_core.py)."""
-    path = directory / f'calibration_{case or "default"}_{seed}.yaml'
-    if not path.exists():
-        path.parent.mkdir(parents=True, exist_ok=True)
-        seed_file = path.with_suffix('.sim.yaml')
-        seed_file.write_text(f'/**:\n  ros__parameters:\n    seed: {seed}\n')
-        wiping_demo.calibrate_estimator([*sim_files, seed_file], [], path)
-    return path
-
-
 def run(case: str, seed: int, options: Options, table_stiffness: float | None = None,
         calibration_dir: Path | None = None, estimator: dict[str, Any] | None = None,
         max_time: float = 60.0, calibration_seed: int | None = None
         ) -> tuple[wiping_demo.Result, RampHold, float]:
     """One run; returns the judge's result, the task (its identification) and k_true."""
-    root = config_dir()
-    sim_files = [root / f'case_{case}.yaml'] if case else []
-    files: dict[str, list[Path]] = {'ssarm_sim': sim_files, 'ssarm_estimator': [],
-                                    'ssarm_impedance': []}
-    if calibration_dir is not None:
-        files['ssarm_estimator'].append(calibration(
-            case, seed if calibration_seed is None else calibration_seed, calibration_dir,
-            sim_files))
-    sim_overrides: dict[str, Any] = {'seed': seed}
-    if table_stiffness is not None:
-        sim_overrides['table_stiffness'] = float(table_stiffness)
-    specs = graph('estimated', sim_overrides=sim_overrides, estimator_overrides=estimator,
-                  impedance_overrides={'mode': 'admittance'}, extra_params_files=files)
-    params = {spec.name: merged_params(spec) for spec in specs}
-    sim_config = SimConfig.from_dict({k: v for k, v in params['ssarm_sim'].items()
-                                      if k in SimConfig.parameter_names()})
-    sim = Simulator(sim_config)
-    est_config = EstimatorConfig.from_dict({k: v for k, v in params['ssarm_estimator'].items()
-                                            if k in EstimatorConfig.parameter_names()})
-    model = RobotModel.from_urdf(est_config.urdf or str(root / 'ssarm3.urdf'),
-                                 est_config.base_link, est_config.tip_link)
-    if est_config.calibration_file:
-        est_config = apply_calibration_file(est_config.calibration_file, est_config, model)
-    est = make_estimator(model, est_config)
-    config = ImpedanceConfig.from_params(_flat(params['ssarm_impedance']))
+    parts = rig(case, 'estimated', seed, None, estimator, calibration_dir,
+                sim_overrides=None if table_stiffness is None
+                else {'table_stiffness': float(table_stiffness)},
+                calibration_seed=calibration_seed)
+    sim, sim_config, est, model, config = (parts.sim, parts.sim_config, parts.estimator,
+                                           parts.model, parts.config)
     task = RampHold(ImpedanceController(model, config), config, options,
                     delay=config.contact_model_delay if options.identify == 'estimated' else 0,
                     tare_window=est.tare_request_duration)

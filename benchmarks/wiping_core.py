@@ -20,6 +20,7 @@ present: delete them after a calibration change, or pass a new directory).
 from __future__ import annotations
 
 import argparse
+from dataclasses import dataclass
 import json
 from pathlib import Path
 import sys
@@ -50,44 +51,75 @@ def _flat(values: dict[str, Any], prefix: str = '') -> dict[str, Any]:
     return out
 
 
+@dataclass
+class Rig:
+    """The lockstep parts of one run: simulator, calibrated estimator, controller config."""
+
+    sim: Simulator
+    sim_config: SimConfig
+    estimator: Any
+    model: RobotModel
+    config: ImpedanceConfig
+
+
+def calibration(case: str, seed: int | None, directory: Path, sim_files: list[Path]) -> Path:
+    """The free-motion calibration file of this case and seed, fitted once per directory."""
+    path = directory / f'calibration_{case or "default"}_{seed}.yaml'
+    if not path.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        seed_files = sim_files
+        if seed is not None:   # the calibration run's seed follows the task's
+            seed_file = path.with_suffix('.sim.yaml')
+            seed_file.write_text(f'/**:\n  ros__parameters:\n    seed: {seed}\n')
+            seed_files = [*sim_files, seed_file]
+        wiping_demo.calibrate_estimator(seed_files, [], path)
+    return path
+
+
+def rig(case: str, feedback: str, seed: int | None = None,
+        impedance: dict[str, Any] | None = None, estimator: dict[str, Any] | None = None,
+        calibration_dir: Path | None = None, sim_overrides: dict[str, Any] | None = None,
+        calibration_seed: int | None = None) -> Rig:
+    """Build one case's run from the params files as the node graph merges them.
+
+    case '' is the simulator's defaults; with feedback 'estimated' and a calibration_dir the
+    estimator loads the free-motion calibration of this case and seed (or calibration_seed).
+    """
+    root = config_dir()
+    sim_files = [root / f'case_{case}.yaml'] if case else []
+    files: dict[str, list[Path]] = {'ssarm_sim': sim_files, 'ssarm_estimator': [],
+                                    'ssarm_impedance': []}
+    overrides = dict(sim_overrides or {})
+    if seed is not None:
+        overrides['seed'] = seed
+    if feedback == 'estimated' and calibration_dir is not None:
+        files['ssarm_estimator'].append(calibration(
+            case, seed if calibration_seed is None else calibration_seed, calibration_dir,
+            sim_files))
+    specs = graph(feedback, sim_overrides=overrides, estimator_overrides=estimator,
+                  impedance_overrides={'mode': 'admittance', **(impedance or {})},
+                  extra_params_files=files)
+    params = {spec.name: merged_params(spec) for spec in specs}
+    sim_config = SimConfig.from_dict({k: v for k, v in params['ssarm_sim'].items()
+                                      if k in SimConfig.parameter_names()})
+    est_config = EstimatorConfig.from_dict({k: v for k, v in params['ssarm_estimator'].items()
+                                            if k in EstimatorConfig.parameter_names()})
+    model = RobotModel.from_urdf(est_config.urdf or str(root / 'ssarm3.urdf'),
+                                 est_config.base_link, est_config.tip_link)
+    if est_config.calibration_file:
+        est_config = apply_calibration_file(est_config.calibration_file, est_config, model)
+    return Rig(Simulator(sim_config), sim_config, make_estimator(model, est_config), model,
+               ImpedanceConfig.from_params(_flat(params['ssarm_impedance'])))
+
+
 def run(case: str, feedback: str, seed: int | None = None,
         impedance: dict[str, Any] | None = None, estimator: dict[str, Any] | None = None,
         calibration_dir: Path | None = None, max_time: float = 40.0
         ) -> wiping_demo.Result:
     """Run one case ('' = the simulator's defaults) with one feedback source; judge it."""
-    root = config_dir()
-    sim_files = [root / f'case_{case}.yaml'] if case else []
-    files: dict[str, list[Path]] = {'ssarm_sim': sim_files, 'ssarm_estimator': [],
-                                    'ssarm_impedance': []}
-    sim_overrides = {} if seed is None else {'seed': seed}
-    if feedback == 'estimated' and calibration_dir is not None:
-        path = calibration_dir / f'calibration_{case or "default"}_{seed}.yaml'
-        if not path.exists():
-            path.parent.mkdir(parents=True, exist_ok=True)
-            seed_files = sim_files
-            if seed is not None:   # the calibration run's seed follows the task's
-                seed_file = path.with_suffix('.sim.yaml')
-                seed_file.write_text(f'/**:\n  ros__parameters:\n    seed: {seed}\n')
-                seed_files = [*sim_files, seed_file]
-            wiping_demo.calibrate_estimator(seed_files, [], path)
-        files['ssarm_estimator'].append(path)
-    specs = graph(feedback, sim_overrides=sim_overrides, estimator_overrides=estimator,
-                  impedance_overrides={'mode': 'admittance', **(impedance or {})},
-                  extra_params_files=files)
-    params = {spec.name: merged_params(spec) for spec in specs}
-    sim_params = {k: v for k, v in params['ssarm_sim'].items()
-                  if k in SimConfig.parameter_names()}
-    sim = Simulator(SimConfig.from_dict(sim_params))
-    est_params = {k: v for k, v in params['ssarm_estimator'].items()
-                  if k in EstimatorConfig.parameter_names()}
-    est_config = EstimatorConfig.from_dict(est_params)
-    model = RobotModel.from_urdf(est_config.urdf or str(root / 'ssarm3.urdf'),
-                                 est_config.base_link, est_config.tip_link)
-    if est_config.calibration_file:
-        est_config = apply_calibration_file(est_config.calibration_file, est_config, model)
-    est = make_estimator(model, est_config)
-    config = ImpedanceConfig.from_params(_flat(params['ssarm_impedance']))
-    controller = ImpedanceController(model, config)
+    parts = rig(case, feedback, seed, impedance, estimator, calibration_dir)
+    sim, est, config = parts.sim, parts.estimator, parts.config
+    controller = ImpedanceController(parts.model, config)
     trace = wiping_demo.Trace()
     command = None
     last_phase = None

@@ -354,8 +354,7 @@ def run(case: str, seed: int, options: Options, table_stiffness: float | None = 
                 sim_overrides=None if table_stiffness is None
                 else {'table_stiffness': float(table_stiffness)},
                 calibration_seed=calibration_seed)
-    sim, sim_config, est, model, config = (parts.sim, parts.sim_config, parts.estimator,
-                                           parts.model, parts.config)
+    sim_config, est, model, config = parts.sim_config, parts.estimator, parts.model, parts.config
     task = RampHold(ImpedanceController(model, config), config, options,
                     delay=config.contact_model_delay if options.identify == 'estimated' else 0,
                     tare_window=est.tare_request_duration)
@@ -364,11 +363,7 @@ def run(case: str, seed: int, options: Options, table_stiffness: float | None = 
     start = time.perf_counter()
     try:
         while True:
-            sample = sim.step(command)
-            estimate = est.update(sample.t, sample.q, sample.qd, sample.effort)
-            trace.truth[sample.t] = sample.wrench[:3].copy()
-            trace.estimate[sample.t] = estimate.wrench[:3].copy()
-            trace.last_stamp = sample.t
+            sample, estimate = parts.step(command, trace)
             f_est = float(estimate.wrench[2])
             if options.identify == 'estimated':
                 force = f_est
@@ -388,10 +383,7 @@ def run(case: str, seed: int, options: Options, table_stiffness: float | None = 
             if (end_at is not None and sample.t >= end_at) or sample.t > max_time:
                 break
     finally:
-        sim.close()
-        close = getattr(est, 'close', None)
-        if close is not None:
-            close()
+        parts.close()
     result = wiping_demo.evaluate(trace, 'estimated', 'admittance')
     task.trace = trace
     result.case = case

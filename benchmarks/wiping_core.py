@@ -61,6 +61,22 @@ class Rig:
     model: RobotModel
     config: ImpedanceConfig
 
+    def step(self, command: Any, trace: wiping_demo.Trace) -> tuple[Any, Any]:
+        """Step the simulator and the estimator once; record truth and estimate in trace."""
+        sample = self.sim.step(command)
+        estimate = self.estimator.update(sample.t, sample.q, sample.qd, sample.effort)
+        trace.truth[sample.t] = sample.wrench[:3].copy()
+        trace.estimate[sample.t] = estimate.wrench[:3].copy()
+        trace.last_stamp = sample.t
+        return sample, estimate
+
+    def close(self) -> None:
+        """Close the simulator and the estimator's worker, if it has one."""
+        self.sim.close()
+        close = getattr(self.estimator, 'close', None)
+        if close is not None:
+            close()
+
 
 def calibration(case: str, seed: int | None, directory: Path, sim_files: list[Path]) -> Path:
     """The free-motion calibration file of this case and seed, fitted once per directory."""
@@ -118,7 +134,7 @@ def run(case: str, feedback: str, seed: int | None = None,
         ) -> wiping_demo.Result:
     """Run one case ('' = the simulator's defaults) with one feedback source; judge it."""
     parts = rig(case, feedback, seed, impedance, estimator, calibration_dir)
-    sim, est, config = parts.sim, parts.estimator, parts.config
+    est, config = parts.estimator, parts.config
     controller = ImpedanceController(parts.model, config)
     trace = wiping_demo.Trace()
     command = None
@@ -127,11 +143,7 @@ def run(case: str, feedback: str, seed: int | None = None,
     start = time.perf_counter()
     try:
         while True:
-            sample = sim.step(command)
-            estimate = est.update(sample.t, sample.q, sample.qd, sample.effort)
-            trace.truth[sample.t] = sample.wrench[:3].copy()
-            trace.estimate[sample.t] = estimate.wrench[:3].copy()
-            trace.last_stamp = sample.t
+            sample, estimate = parts.step(command, trace)
             force = std = None
             if feedback == 'estimated':
                 force = float(estimate.wrench[2])
@@ -153,10 +165,7 @@ def run(case: str, feedback: str, seed: int | None = None,
             if (end_at is not None and sample.t >= end_at) or sample.t > max_time:
                 break
     finally:
-        sim.close()
-        close = getattr(est, 'close', None)
-        if close is not None:
-            close()
+        parts.close()
     result = wiping_demo.evaluate(trace, feedback, 'admittance')
     result.case = case
     result.wall_time = time.perf_counter() - start

@@ -308,7 +308,7 @@ class RampHold:
             target = ctl.p_cmd.copy()
         else:
             target = np.array([*self.xy, self.z_ref + self.u])
-        ctl._command_position(target)   # workspace clip, step limits, IK, joint rate limits
+        ctl.command_position(target)    # workspace clip, step limits, IK, joint rate limits
         return ctl.q_cmd.copy(), tare
 
     def _start_stroke(self, index: int) -> None:

@@ -240,7 +240,7 @@ class ImpedanceController:
         step = np.minimum(np.maximum(q_target - self.q_cmd, -limit), limit)
         self.q_cmd = self.ik.clamp(self.q_cmd + step)
 
-    def _command_position(self, target: np.ndarray) -> None:
+    def command_position(self, target: np.ndarray) -> None:
         """Workspace-clip, step-limit, solve the IK and rate-limit a tool position target."""
         c = self.config
         low, high = self._workspace
@@ -474,7 +474,7 @@ class ImpedanceController:
                 self._set_phase(Phase.APPROACH, 'force estimate re-zeroed on the way down')
         elif self.phase == Phase.TARE:
             if self.dither.enabled:
-                self._command_position(self.p_cmd - self._scrub)   # still, but scrubbing
+                self.command_position(self.p_cmd - self._scrub)   # still, but scrubbing
             if self.uses_force and self._contact_detected(force if fresh else None):
                 self._enter_contact(force, 0.0)
             elif self._tare_pending and elapsed >= c.tare_settle_time:
@@ -489,12 +489,12 @@ class ImpedanceController:
                 self._set_phase(Phase.APPROACH, 'force estimate re-zeroed')
         elif self.phase == Phase.CONTACT:
             xy = np.array(c.wipe_start)
-            self._command_position(np.array([*xy, self._normal_height(force, dt)]))
+            self.command_position(np.array([*xy, self._normal_height(force, dt)]))
             if elapsed >= c.wipe_settle_time:
                 self._start_stroke(0)
         elif self.phase == Phase.WIPE:
             xy = self._line.position(elapsed)
-            self._command_position(np.array([*xy, self._normal_height(force, dt)]))
+            self.command_position(np.array([*xy, self._normal_height(force, dt)]))
             if elapsed >= self._line.duration:
                 if self._stroke + 1 < c.wipe_strokes:
                     self._start_stroke(self._stroke + 1)
@@ -506,7 +506,7 @@ class ImpedanceController:
                     self.force_reference = 0.0
                     self._set_phase(Phase.LIFT)
         elif self.phase in (Phase.LIFT, Phase.RETRACT):
-            self._command_position(self._line.position(elapsed))
+            self.command_position(self._line.position(elapsed))
             if elapsed >= self._line.duration:
                 if self.phase == Phase.LIFT:
                     self._set_phase(Phase.DONE)
@@ -548,7 +548,7 @@ class ImpedanceController:
         if z < c.table_height - c.approach_max_depth:
             self._fail(f'no contact found down to {z:.3f} m')
             return False
-        self._command_position(np.array([*self._approach_from[:2], z]))
+        self.command_position(np.array([*self._approach_from[:2], z]))
         std = self._force_std
         if std is not None and math.isfinite(std) and std > 0.0 and not self._tared:
             self._descent_std = min(self._descent_std, std)
@@ -603,7 +603,7 @@ class ImpedanceController:
         if c.tare_height > 0.0 and not self._tared:
             # Stop smoothly a few millimetres above the nominal surface to re-zero the estimate.
             line = self._tare_line()
-            self._command_position(line.position(elapsed))
+            self.command_position(line.position(elapsed))
             if elapsed >= line.duration:
                 self._tared = True
                 self._tare_pending = c.tare_settle_time > 0.0
@@ -616,7 +616,7 @@ class ImpedanceController:
             z_goal = c.table_height - c.desired_force / c.table_stiffness
             line = Line(self._approach_from, np.array([*self._approach_from[:2], z_goal]),
                         speed, c.wipe_acceleration)
-            self._command_position(line.position(elapsed))
+            self.command_position(line.position(elapsed))
             if elapsed >= line.duration:
                 self._z_contact = z_goal
                 self.force_reference = c.desired_force  # the target, though nothing measures it
@@ -632,7 +632,7 @@ class ImpedanceController:
         if z < c.table_height - c.approach_max_depth:
             self._fail(f'no contact found down to {z:.3f} m')
             return
-        self._command_position(np.array([*self._approach_from[:2], z]))
+        self.command_position(np.array([*self._approach_from[:2], z]))
 
     def _start_following(self) -> None:
         """A descent starts from rest here: its time from zero, the tool's offset from now."""

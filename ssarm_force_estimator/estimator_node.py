@@ -263,7 +263,7 @@ class EstimatorNode(Node):
         self._sub = self.create_subscription(JointState, self.config.input_topic,
                                              self._on_joint_state, qos, raw=True)
         self._tare_srv = self.create_service(Trigger, '~/tare', self._on_tare)
-        # A stamped tare (docs/ros.md "Tare"): over the tare_duration of samples from the
+        # A stamped tare (docs/ros.md "Tare"): over the tare_request_duration of samples from the
         # header's stamp (the requester's still pause), whenever the request arrives.
         self._tare_due: float | None = None   # that window's start, while not yet reached
         self._tare_from_sub = self.create_subscription(

@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, fields, replace
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -24,6 +24,8 @@ from ssarm_impedance.admittance import (
 from ssarm_impedance.contact_model import ContactModelConfig
 from ssarm_impedance.dither import DitherConfig
 from ssarm_impedance.ik import IkConfig
+
+_Number = TypeVar('_Number', int, float)
 
 FEEDBACK_SOURCES = ('estimated', 'ft_sensor', 'none')
 MODES = ('admittance', 'paper')
@@ -373,6 +375,10 @@ class ImpedanceConfig:
                                   fallback_ratio=max(self.tare_sticking_ratio,
                                                      self.contact_model_std_ratio))
 
+    def _for_feedback(self, value: _Number, estimated: _Number) -> _Number:
+        """`estimated` with feedback estimated if it is set (> 0), else `value`."""
+        return estimated if self.feedback == 'estimated' and estimated > 0 else value
+
     @property
     def damping(self) -> float:
         """The admittance damping for this feedback source [N s/m].
@@ -380,10 +386,9 @@ class ImpedanceConfig:
         With the contact model the force fed back is the encoders' (no noise): the damping of
         a clean force, admittance.damping.
         """
-        if self.feedback == 'estimated' and self.admittance_estimated_damping > 0.0 \
-                and not self.uses_contact_model:
-            return self.admittance_estimated_damping
-        return self.admittance_damping
+        if self.uses_contact_model:
+            return self.admittance_damping
+        return self._for_feedback(self.admittance_damping, self.admittance_estimated_damping)
 
     @property
     def rate_gain(self) -> float:
@@ -395,16 +400,12 @@ class ImpedanceConfig:
     @property
     def pause_duration(self) -> float:
         """The still tare pause after the request for this feedback source [s]."""
-        if self.feedback == 'estimated' and self.tare_estimated_duration > 0.0:
-            return self.tare_estimated_duration
-        return self.tare_duration
+        return self._for_feedback(self.tare_duration, self.tare_estimated_duration)
 
     @property
     def debounce(self) -> int:
         """The contact debounce for this feedback source [samples]."""
-        if self.feedback == 'estimated' and self.estimated_contact_debounce > 0:
-            return self.estimated_contact_debounce
-        return self.contact_debounce
+        return self._for_feedback(self.contact_debounce, self.estimated_contact_debounce)
 
     def gains(self) -> AdmittanceGains:
         """Return the admittance gains (the damping of this feedback source)."""
@@ -417,12 +418,11 @@ class ImpedanceConfig:
 
     def tracking(self) -> TrackingCorrection:
         """Return the tracking correction along the normal (the integral of this feedback)."""
-        integral_time = self.tracking_integral_time
-        if self.feedback == 'estimated' and self.tracking_estimated_integral_time > 0.0:
-            integral_time = self.tracking_estimated_integral_time
         return TrackingCorrection(gain=self.tracking_gain,
                                   time_constant=self.tracking_time_constant,
-                                  integral_time=integral_time)
+                                  integral_time=self._for_feedback(
+                                      self.tracking_integral_time,
+                                      self.tracking_estimated_integral_time))
 
     def inner_loop(self) -> InnerLoop:
         """Return the inner-loop model of the gain check."""
